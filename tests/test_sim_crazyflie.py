@@ -2,6 +2,12 @@
 
 Every simulator binds its own free port (port 0, or a probed free port for the CLI), so tests
 can run in parallel. cflib has no timeouts over UDP: every wait here has one.
+
+Times are the firmware's: the simulated Crazyflie's clock (`vehicle_state().t_s`, the log
+blocks' ticks, `supervisor_timing()`) follows the wall clock but pauses when its process is
+starved, as a real Crazyflie's does not. So durations are streamed and watchdogs timed in
+simulated time, and the wall clock only bounds how long a test may wait (`WAIT_S`, generous:
+a loaded 2-core machine meets it every time). Speed is measured in bench/bench_link.py.
 """
 from __future__ import annotations
 
@@ -27,10 +33,12 @@ from cflib.crazyflie.log import LogConfig
 
 from drivers.crazyflie import close_quietly
 from drivers.sim.crazyflie import SimCrazyflie, toc
+from drivers.sim.crazyflie.supervisor import SUPERVISOR_DT_S, WATCHDOG_LEVEL_S, WATCHDOG_LOCK_S
 from groundstation.config import load_config
 from helpers import wait_until as _wait_until
 
 REPO = Path(__file__).resolve().parent.parent
+WAIT_S = 10.0           # wall-clock bound on any wait for the simulator (a failure bound, not a figure)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -54,9 +62,8 @@ class Session:
         self.t0 = time.monotonic()
         self.cf.open_link(uri)
 
-    def wait_fully(self, timeout_s: float = 2.0) -> float:
+    def wait_fully(self, timeout_s: float = WAIT_S) -> None:
         assert self.fully.wait(timeout_s), "not fully connected in time"
-        return time.monotonic() - self.t0
 
     def close(self):
         close_quietly(self.cf)         # cf.close_link() without its two 1 s receive timeouts
@@ -76,17 +83,24 @@ def session_factory():
         s.close()
 
 
-def _stream_hover(cf, vx, z, seconds, rate_hz=50.0):
-    t_end = time.monotonic() + seconds
-    while time.monotonic() < t_end:
-        cf.commander.send_hover_setpoint(vx, 0.0, 0.0, z)
+def _stream(sim, send, sim_seconds, rate_hz=50.0):
+    """Call `send()` at `rate_hz` until `sim_seconds` of the simulator's time have passed."""
+    t_end_sim = sim.vehicle_state().t_s + sim_seconds
+    deadline = time.monotonic() + WAIT_S + 5.0 * sim_seconds
+    while sim.vehicle_state().t_s < t_end_sim:
+        assert time.monotonic() < deadline, "the simulator's clock stopped"
+        send()
         time.sleep(1.0 / rate_hz)
 
 
-def test_connects_fully_within_2s_and_second_connection_uses_the_toc_cache(sim, session_factory, tmp_path):
+def _stream_hover(sim, cf, vx, z, sim_seconds):
+    _stream(sim, lambda: cf.commander.send_hover_setpoint(vx, 0.0, 0.0, z), sim_seconds)
+
+
+def test_connects_fully_and_a_second_connection_uses_the_toc_cache(sim, session_factory, tmp_path):
     cache = str(tmp_path / "toc")
     s1 = session_factory(sim.uri, cache)
-    assert s1.wait_fully(2.0) < 2.0
+    s1.wait_fully()
     assert s1.cf.log.toc.get_element_by_complete_name("stateEstimate.x") is not None
     assert s1.cf.param.get_value("locSrv.extPosStdDev") == str(struct.unpack("<f", struct.pack("<f", 0.01))[0])
     first = sim.stats()
@@ -96,7 +110,7 @@ def test_connects_fully_within_2s_and_second_connection_uses_the_toc_cache(sim, 
     assert len(list(Path(cache).glob("*.json"))) == 2       # log and param TOC, keyed by CRC
 
     s2 = session_factory(sim.uri, cache)
-    assert s2.wait_fully(2.0) < 2.0
+    s2.wait_fully()
     second = sim.stats()
     assert second["log_toc_item_requests"] == first["log_toc_item_requests"]
     assert second["param_toc_item_requests"] == first["param_toc_item_requests"]
@@ -111,7 +125,7 @@ def test_params_are_read_and_written_with_the_firmware_write_back(sim, session_f
     echoed = threading.Event()
     p.add_update_callback(group="pid_attitude", name="pitch_kd", cb=lambda _n, _v: echoed.set())
     p.set_value("pid_attitude.pitch_kd", 0.37)
-    assert echoed.wait(1.0)
+    assert echoed.wait(WAIT_S)
     assert float(p.get_value("pid_attitude.pitch_kd")) == pytest.approx(0.37, abs=1e-6)
     assert sim.param("pid_attitude.pitch_kd") == pytest.approx(0.37, abs=1e-6)
 
@@ -120,11 +134,11 @@ def test_params_are_read_and_written_with_the_firmware_write_back(sim, session_f
     ev = threading.Event()
     p.add_update_callback(group="stabilizer", name="estimator", cb=lambda _n, v: (got.append(v), ev.set()))
     p.set_value("stabilizer.estimator", 0)
-    assert ev.wait(1.0) and got[-1] == "0"
+    assert ev.wait(WAIT_S) and got[-1] == "0"
     ev.clear()
-    time.sleep(0.05)
+    assert _wait_until(lambda: sim.param("stabilizer.estimator") == 1, WAIT_S)   # at its next physics step
     p.request_param_update("stabilizer.estimator")
-    assert ev.wait(1.0) and got[-1] == "1"
+    assert ev.wait(WAIT_S) and got[-1] == "1"
 
     with pytest.raises(AttributeError):                     # read-only: cflib refuses it
         p.set_value("cpu.flash", 1)
@@ -147,13 +161,17 @@ def test_log_blocks_arrive_at_their_period_with_plausible_values(sim, session_fa
     for lc in (lf, ls):
         s.cf.log.add_config(lc)
         lc.start()
-    time.sleep(1.0)
+    assert _wait_until(lambda: len(slow) >= 10, WAIT_S)      # 1 s of the firmware's time, or more
     lf.stop()
     ls.stop()
-    assert 30 <= len(fast) <= 60 and 6 <= len(slow) <= 12
-    # the firmware timestamps (ms) step by exactly the period
-    steps = [b[0] - a[0] for a, b in zip(fast, fast[1:])]
-    assert sorted(steps)[len(steps) // 2] == 20
+    # The firmware stamps each sample with its own tick (ms): every period, none lost, none
+    # doubled, and the two blocks cover the same firmware time at their 5:1 ratio. (The first
+    # sample of a block comes at the simulator's first physics step after START, off the grid.)
+    fast_ms, slow_ms = [ts for ts, _ in fast][1:], [ts for ts, _ in slow][1:]
+    assert set(np.diff(fast_ms)) == {20} and set(np.diff(slow_ms)) == {100}
+    both = [t for t in slow_ms if fast_ms[0] <= t <= fast_ms[-1]]
+    n_fast = sum(both[0] <= t <= both[-1] for t in fast_ms)
+    assert len(both) >= 8 and n_fast in (5 * (len(both) - 1), 5 * (len(both) - 1) + 1)
     assert all(abs(d["stateEstimate.z"]) < 1e-6 for _, d in fast)      # on the floor
     for _, d in slow:
         assert 3.0 < d["pm.vbat"] <= 4.25
@@ -166,55 +184,62 @@ def test_hover_moves_the_vehicle_and_the_watchdog_levels_then_locks(session_fact
         s = session_factory(sim.uri)
         s.wait_fully()
         v_rest = sim.battery_v()
-        _stream_hover(s.cf, 0.0, 0.4, 1.0)
+        _stream_hover(sim, s.cf, 0.0, 0.4, 1.0)
         x0 = sim.vehicle_state().position_m[0]
-        _stream_hover(s.cf, 0.3, 0.4, 2.0)
+        _stream_hover(sim, s.cf, 0.3, 0.4, 2.0)             # 2 s of the firmware's time at 0.3 m/s
         st = sim.vehicle_state()
-        assert 0.4 <= st.position_m[0] - x0 <= 0.8
+        assert 0.4 <= st.position_m[0] - x0 <= 0.6           # 0.6 m less the speed-up (0.48 m measured)
+        assert st.velocity_mps[0] == pytest.approx(0.3, abs=0.03) and abs(st.position_m[1]) < 0.02
         assert st.position_m[2] > 0.3 and sim.supervisor_state() == "Flying"
 
-        t_stop = time.monotonic()                           # setpoints stop here
-        assert _wait_until(lambda: sim.supervisor_state() == "WarningLevelOut", 1.0)
-        assert 0.45 <= time.monotonic() - t_stop <= 0.9
+        # Setpoints stop here. The firmware levels out 0.5 s after the newest one it got and
+        # stops the motors (Locked) 2 s after it, at its 25 Hz supervisor tick, on its own clock.
+        assert _wait_until(lambda: sim.supervisor_state() == "WarningLevelOut", WAIT_S)
+        state, level_s, last_setpoint_s = sim.supervisor_timing()
+        assert state == "WarningLevelOut"
+        tick = SUPERVISOR_DT_S + sim.dt_s + 1e-9
+        assert WATCHDOG_LEVEL_S < level_s - last_setpoint_s <= WATCHDOG_LEVEL_S + tick
         st = sim.vehicle_state()
         assert st.mode == "level" and st.position_m[2] > 0.3          # level, height kept
-        assert _wait_until(lambda: sim.supervisor_state() == "Locked", 2.5)
-        assert 1.95 <= time.monotonic() - t_stop <= 2.8
+        assert _wait_until(lambda: sim.supervisor_state() == "Locked", WAIT_S)
+        state, locked_s, newest_s = sim.supervisor_timing()
+        assert newest_s == last_setpoint_s                  # nothing came meanwhile
+        assert WATCHDOG_LOCK_S < locked_s - last_setpoint_s <= WATCHDOG_LOCK_S + SUPERVISOR_DT_S + tick  # free fall, then Locked
         assert sim.supervisor_info() & 0x40 and sim.vehicle_state().mode == "off"
-        assert _wait_until(lambda: "locked" in "".join(s.console), 1.0)
+        assert _wait_until(lambda: "locked" in "".join(s.console), WAIT_S)
         # battery: ~3 s of a 30 s flight time, measured at rest again
         assert sim.battery_v() < v_rest - 0.05
 
-        _stream_hover(s.cf, 0.0, 0.4, 0.3)                 # Locked ignores setpoints
+        _stream_hover(sim, s.cf, 0.0, 0.4, 0.3)             # Locked ignores setpoints
         assert sim.vehicle_state().mode == "off"
         sim.reboot()
-        assert _wait_until(lambda: sim.supervisor_info() & 0x8, 1.0)   # can fly again
+        assert _wait_until(lambda: sim.supervisor_info() & 0x8, WAIT_S)   # can fly again
 
 
 def test_high_level_commander_and_setpoint_priorities(sim, session_factory):
     s = session_factory(sim.uri)
     s.wait_fully()
     hl = s.cf.high_level_commander
-    assert _wait_until(lambda: sim.supervisor_info() & 0x8, 1.0)   # can fly ~160 ms after boot
+    assert _wait_until(lambda: sim.supervisor_info() & 0x8, WAIT_S)   # can fly ~160 ms after boot
     hl.takeoff(0.5, 1.0)
-    assert _wait_until(lambda: abs(sim.vehicle_state().position_m[2] - 0.5) < 0.05, 2.5)
-    assert _wait_until(lambda: sim.supervisor_info() & 0x0311 == 0x0310, 1.0)  # flying, HL active, finished
+    assert _wait_until(lambda: abs(sim.vehicle_state().position_m[2] - 0.5) < 0.05, WAIT_S)
+    assert _wait_until(lambda: sim.supervisor_info() & 0x0311 == 0x0310, WAIT_S)  # flying, HL active, finished
     hl.go_to(0.4, 0.0, 0.5, 0.0, 1.0)
-    assert _wait_until(lambda: abs(sim.vehicle_state().position_m[0] - 0.4) < 0.05, 2.5)
+    assert _wait_until(lambda: abs(sim.vehicle_state().position_m[0] - 0.4) < 0.05, WAIT_S)
 
-    _stream_hover(s.cf, 0.0, 0.5, 0.4)                     # low-level takes over (priority 2)
+    _stream_hover(sim, s.cf, 0.0, 0.5, 0.4)                # low-level takes over (priority 2)
     # HL go_to without notify-stop: the planner starts but its setpoints are refused
     hl.go_to(0.0, 0.0, 0.5, 0.0, 0.5)
-    _stream_hover(s.cf, 0.0, 0.5, 0.6)
+    _stream_hover(sim, s.cf, 0.0, 0.5, 0.6)
     assert sim.vehicle_state().position_m[0] > 0.3
     # notify-stop then go_to at once: the planner flies on from where the vehicle is
     s.cf.commander.send_notify_setpoint_stop()
     hl.go_to(0.0, 0.0, 0.5, 0.0, 1.0)
-    assert _wait_until(lambda: abs(sim.vehicle_state().position_m[0]) < 0.05, 2.5)
+    assert _wait_until(lambda: abs(sim.vehicle_state().position_m[0]) < 0.05, WAIT_S)
     assert sim.supervisor_state() == "Flying"
     hl.land(0.0, 1.0)
-    assert _wait_until(lambda: sim.vehicle_state().mode == "off", 2.5)
-    assert _wait_until(lambda: sim.vehicle_state().position_m[2] < 0.01, 0.5)     # the last cm: falls
+    assert _wait_until(lambda: sim.vehicle_state().mode == "off", WAIT_S)
+    assert _wait_until(lambda: sim.vehicle_state().position_m[2] < 0.01, WAIT_S)     # the last cm: falls
     assert not sim.supervisor_info() & 0x40
 
 
@@ -224,29 +249,23 @@ def test_arming_when_required_emergency_stop_and_hl_refused_while_blocked(sessio
         s.wait_fully()
         replies = []
         s.cf.add_port_callback(8, lambda pk: replies.append(bytes(pk.data)))
-        assert _wait_until(lambda: s.cf.supervisor.read_bitfield() & 0x1, 1.0)   # can be armed
-        assert not s.cf.supervisor.read_bitfield() & 0xA                        # not armed, cannot fly
+        assert _wait_until(lambda: s.cf.supervisor.read_bitfield() & 0x1, WAIT_S)   # can be armed
+        assert not s.cf.supervisor.read_bitfield() & 0xA                          # not armed, cannot fly
         s.cf.high_level_commander.takeoff(0.5, 1.0)
-        assert _wait_until(lambda: replies, 1.0) and replies[-1][0] == 0x07 and replies[-1][3] == 16  # EBUSY
+        assert _wait_until(lambda: replies, WAIT_S) and replies[-1][0] == 0x07 and replies[-1][3] == 16  # EBUSY
         s.cf.supervisor.send_arming_request(True)
-        assert _wait_until(lambda: sim.supervisor_info() & 0xA == 0xA, 1.0)      # armed, can fly
-        _stream_hover(s.cf, 0.0, 0.4, 0.6)
+        assert _wait_until(lambda: sim.supervisor_info() & 0xA == 0xA, WAIT_S)      # armed, can fly
+        _stream_hover(sim, s.cf, 0.0, 0.4, 0.6)
         assert sim.vehicle_state().position_m[2] > 0.1
         # position setpoints (yaw in degrees), then world-frame velocity setpoints
-        t_end = time.monotonic() + 1.8
-        while time.monotonic() < t_end:
-            s.cf.commander.send_position_setpoint(0.3, 0.2, 0.5, 45.0)
-            time.sleep(0.02)
+        _stream(sim, lambda: s.cf.commander.send_position_setpoint(0.3, 0.2, 0.5, 45.0), 1.8)
         st = sim.vehicle_state()
         assert np.allclose(st.position_m, [0.3, 0.2, 0.5], atol=0.08) and abs(math.degrees(st.yaw_rad) - 45) < 5
         y0 = st.position_m[1]
-        t_end = time.monotonic() + 1.0
-        while time.monotonic() < t_end:
-            s.cf.commander.send_velocity_world_setpoint(0.0, 0.3, 0.0, 0.0)
-            time.sleep(0.02)
-        assert 0.15 < sim.vehicle_state().position_m[1] - y0 < 0.4    # +y in the world, whatever the yaw
+        _stream(sim, lambda: s.cf.commander.send_velocity_world_setpoint(0.0, 0.3, 0.0, 0.0), 1.0)
+        assert 0.15 < sim.vehicle_state().position_m[1] - y0 < 0.32   # +y in the world, whatever the yaw
         s.cf.supervisor.send_emergency_stop()
-        assert _wait_until(lambda: sim.supervisor_info() & 0x40, 0.5)
+        assert _wait_until(lambda: sim.supervisor_info() & 0x40, WAIT_S)
         assert sim.vehicle_state().mode == "off"
 
 
@@ -269,17 +288,15 @@ def test_link_cuts_silent_goes_unnoticed_by_cflib_refused_is_reported(sim, sessi
     s.close()
     s2 = session_factory(sim.uri)
     s2.wait_fully()
-    t0 = time.monotonic()
     sim.cut("refuse")
-    assert s2.lost.wait(1.0), "connection_lost not fired"
-    assert time.monotonic() - t0 < 1.0
+    assert s2.lost.wait(WAIT_S), "connection_lost not fired"   # at its next ping (10/s): bench_link_loss times it
 
 
 def test_scan_probe_is_answered_without_stealing_the_session(sim, session_factory):
     s = session_factory(sim.uri)
     s.wait_fully()
     probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    probe.settimeout(0.5)
+    probe.settimeout(WAIT_S)
     try:
         probe.sendto(b"\xff", ("127.0.0.1", sim.port))
         assert probe.recv(64) == b"\xff"
@@ -287,7 +304,7 @@ def test_scan_probe_is_answered_without_stealing_the_session(sim, session_factor
         probe.close()
     pings = []
     s.cf.add_header_callback(lambda pk: pings.append(pk), 15, 0)
-    assert _wait_until(lambda: len(pings) >= 2, 1.0)       # echoes still reach the cflib session
+    assert _wait_until(lambda: len(pings) >= 2, WAIT_S)    # echoes still reach the cflib session
 
 
 def _free_port_pair(offset: int = 1000) -> int:
@@ -372,16 +389,20 @@ def test_cli_serves_an_unmodified_cflib_example_and_stops_on_sigterm(tmp_path):
         line = []
         reader = threading.Thread(target=lambda: line.append(server.stdout.readline()), daemon=True)
         reader.start()
-        reader.join(10.0)
+        reader.join(30.0)                                   # a bound: startup takes ~1 s unloaded
         assert line == [f"listening on udp://127.0.0.1:{port}\n"]
         script = tmp_path / "basic_log_param.py"
         script.write_text(EXAMPLE)
         out = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True,
-                             timeout=20, env=dict(env, CFLIB_URI=f"udp://127.0.0.1:{port}"))
+                             timeout=60, env=dict(env, CFLIB_URI=f"udp://127.0.0.1:{port}"))
         assert out.returncode == 0, out.stderr
         # (SyncLogger yields the LogConfig object itself as "logconf_name": the example prints its repr)
         rows = [l for l in out.stdout.splitlines() if "]: {'stabilizer.roll'" in l]
-        assert len(rows) >= 50                              # 1 s of a 10 ms block
+        # 1 s of the example's wall clock of a 10 ms block (100 rows unloaded), every row a
+        # period of the firmware's clock after the one before
+        assert len(rows) >= 20
+        ticks_ms = [int(l[1:l.index("]")]) for l in rows]
+        assert set(np.diff(ticks_ms[1:])) == {10}
         last = eval(rows[-1].split("]: ", 1)[1])            # the example prints the dict
         assert last["stateEstimate.x"] == pytest.approx(1.5, abs=1e-3)
         assert last["stateEstimate.y"] == pytest.approx(-0.5, abs=1e-3)
@@ -392,7 +413,7 @@ def test_cli_serves_an_unmodified_cflib_example_and_stops_on_sigterm(tmp_path):
     finally:
         server.send_signal(signal.SIGTERM)
         try:
-            rc = server.wait(5.0)
+            rc = server.wait(15.0)
         except subprocess.TimeoutExpired:
             server.kill()
             raise

@@ -249,6 +249,12 @@ class SimCrazyflie:
         with self._lock:
             return STATE_NAMES[self.supervisor.state]
 
+    def supervisor_timing(self) -> tuple[str, float, float]:
+        """(supervisor state, simulated time it was entered, of the newest setpoint) [s]: the
+        firmware's own clock, so a test times the watchdog whatever the load of the machine."""
+        with self._lock:
+            return STATE_NAMES[self.supervisor.state], self.supervisor._entered_s, self.commander.setpoint_t_s
+
     def param(self, name: str) -> float:
         with self._lock:
             return self.params.get(name)
