@@ -10,3 +10,20 @@ def wait_until(pred, timeout_s: float, step_s: float = 0.01) -> bool:
             return True
         time.sleep(step_s)
     return bool(pred())
+
+
+class ManualClock:
+    """A clock that moves only when a test moves it: inject it as `clock=` and step the time
+    a driver sees exactly, whatever the load of the machine. Reads are atomic (one float)."""
+
+    def __init__(self, t_s: float = 1000.0):
+        self.t_s = float(t_s)
+
+    def __call__(self) -> float:
+        return self.t_s
+
+    def set(self, t_s: float) -> None:
+        self.t_s = float(t_s)
+
+    def advance(self, dt_s: float) -> None:
+        self.t_s += float(dt_s)

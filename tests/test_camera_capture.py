@@ -3,9 +3,13 @@ mode list, device names, deinterlacing with its intrinsics, file replay pacing. 
 whole drivers/camera package (a little over 500 lines) because every part runs against the same
 `FakeDevice`.
 
-V4L2 paths run against `FakeDevice`, a capture card on the real clock behind the
-cv2.VideoCapture surface (grab/retrieve/read/set/get/isOpened/release): it makes a frame every
-period, keeps OpenCV's default queue of 4 buffers unless asked for 1, and can be unplugged.
+V4L2 paths run against `FakeDevice`, a capture card behind the cv2.VideoCapture surface
+(grab/retrieve/read/set/get/isOpened/release): it makes a frame every period of its clock,
+keeps OpenCV's default queue of 4 buffers unless asked for 1, and can be unplugged. Freshness,
+stamps and the stall are timed on a `ManualClock` shared by the fake device and the grabber, so
+they are exact whatever the load of the machine; the wall clock only bounds waits (`WAIT_S`)
+and, as lower bounds, the reconnection back-off and the file pacing (which sleep for real).
+Speed is measured in bench/bench_capture.py.
 """
 from __future__ import annotations
 
@@ -21,6 +25,10 @@ from drivers.camera import (CaptureError, CaptureSettings, Mode, deinterlace, li
                             list_video_devices, open_camera, resolve_device)
 from groundstation.camera_model import CameraModel
 from groundstation.config import ConfigError, load_config
+from helpers import ManualClock, wait_until
+
+WAIT_S = 10.0           # wall-clock bound on a wait for a frame (a failure bound, not a figure)
+EPS = 1e-6              # float slack on the manual clock
 
 
 class FakeCapture:
@@ -32,7 +40,8 @@ class FakeCapture:
         self.props = {cv2.CAP_PROP_BUFFERSIZE: 4.0}
         mode = device.modes[0]
         self._mode = (mode.pixel_format, mode.width_px, mode.height_px, mode.rates_hz[0])
-        self._t0 = time.monotonic()
+        self._clock = device.clock
+        self._t0 = self._clock()
         self._next = 0
         self._idx = -1
 
@@ -74,17 +83,19 @@ class FakeCapture:
     def produced_at(self, idx: int) -> float:
         return self._t0 + idx * self.period_s
 
+    def newest_index(self) -> int:
+        return int((self._clock() - self._t0) / self.period_s + EPS)
+
     def grab(self) -> bool:
         if not (self.opened and self.dev.plugged):
             return False
-        now = time.monotonic()
-        newest = int((now - self._t0) / self.period_s)
+        newest = self.newest_index()
         if self._next > newest:          # nothing new yet: block until the next frame is made
-            while time.monotonic() < self.produced_at(self._next):
+            while self._clock() < self.produced_at(self._next) - EPS:
                 if not self.dev.plugged:
                     return False
-                time.sleep(min(0.002, max(0.0, self.produced_at(self._next) - time.monotonic())))
-            newest = self._next
+                time.sleep(0.001)
+            newest = self.newest_index()
         queue = int(self.props[cv2.CAP_PROP_BUFFERSIZE])
         self._idx = max(self._next, newest - (queue - 1))   # older buffers were overwritten
         self._next = self._idx + 1
@@ -107,15 +118,18 @@ class FakeCapture:
 
 
 class FakeDevice:
-    def __init__(self, modes=(Mode("MJPG", 640, 480, (60.0, 30.0)),)):
+    def __init__(self, modes=(Mode("MJPG", 640, 480, (60.0, 30.0)),), clock=time.monotonic):
         self.modes = list(modes)
+        self.clock = clock
         self.plugged = True
         self.opens = 0
+        self.open_wall_s: list[float] = []      # when each open was tried, on the wall clock
         self.targets = []
         self.last_capture: FakeCapture | None = None
 
     def open(self, target) -> FakeCapture:
         self.opens += 1
+        self.open_wall_s.append(time.monotonic())
         self.targets.append(target)
         return FakeCapture(self)
 
@@ -135,106 +149,127 @@ def settings(**over) -> CaptureSettings:
 
 
 # ---- freshness --------------------------------------------------------------------------
-def test_slow_consumer_never_gets_a_frame_older_than_one_period():
-    dev = FakeDevice()
+def _grabbed(cam, n: int) -> None:
+    """Wait (bounded) until the grab thread has taken `n` frames."""
+    assert wait_until(lambda: cam.stats.grabbed >= n, WAIT_S), f"grab thread stuck at {cam.stats.grabbed}"
+
+
+def test_a_slow_consumer_gets_the_newest_frame_stamped_when_grabbed():
+    clock = ManualClock()
+    dev = FakeDevice(clock=clock)
     period = 1.0 / 30.0
-    ages, stamp_lags, seqs = [], [], []
-    with open_camera(None, settings(), capture_factory=dev.open, mode_lister=dev.list_modes) as cam:
-        for _ in range(25):
-            time.sleep(0.075)                          # the consumer takes > 2 periods per frame
-            f = cam.read(timeout_s=1.0)
+    reads = []
+    with open_camera(None, settings(), capture_factory=dev.open, mode_lister=dev.list_modes, clock=clock) as cam:
+        _grabbed(cam, 1)                               # frame 0, made when the device opened
+        cap = dev.last_capture
+        made = 1
+        # The consumer takes 2.25 periods per frame (75 ms at 30 Hz); the grab thread takes each
+        # frame as it is made. Where OpenCV's 4-buffer queue would hand out a frame 3-4 periods
+        # old, every read gets the newest one, less than a period old, stamped when it came.
+        for j in range(1, 26):
+            t_read = cap.produced_at(0) + 0.075 * j
+            while cap.produced_at(made) <= t_read + EPS:
+                clock.set(cap.produced_at(made))
+                made += 1
+                _grabbed(cam, made)
+            clock.set(t_read)
+            f = cam.read(timeout_s=0.0)                # already there: no waiting
             assert f is not None
-            now = time.monotonic()
-            cap = dev.last_capture
-            ages.append(now - cap.produced_at(frame_index(f.image)))
-            stamp_lags.append(f.t_s - cap.produced_at(frame_index(f.image)))
-            seqs.append(f.seq)
+            idx = frame_index(f.image)
+            reads.append((idx, cap.newest_index(), t_read - cap.produced_at(idx),
+                          f.t_s - cap.produced_at(idx), f.seq))
+        # A loaded machine: the grab thread runs 2.3 periods after the frame it waited for was
+        # made. It gets the newest frame (one buffer), stamped when it took it.
+        clock.set(cap.produced_at(made) + 2.3 * period)
+        _grabbed(cam, made + 1)
+        late = cam.read(timeout_s=0.0)
         stats = cam.stats
-    ages, stamp_lags = np.array(ages), np.array(stamp_lags)
-    # Within one period (plus a little scheduling slack) for 9 frames in 10, where OpenCV's
-    # 4-buffer queue would make every frame 3-4 periods old; a single frame may catch a
-    # scheduling hiccup of the shared 2-core machine (seen: 2.8 periods), so the worst case is
-    # only bounded loosely.
-    assert np.median(ages) <= period and np.percentile(ages, 90) <= period + 0.005, ages
-    assert ages.max() <= 5 * period, ages
-    # Stamped when grabbed (as the frame arrives), not when read.
-    assert np.median(stamp_lags) < 0.005 and stamp_lags.min() >= 0.0 and stamp_lags.max() < period, stamp_lags
-    assert all(b > a for a, b in zip(seqs, seqs[1:]))
-    assert stats.delivered == 25 and stats.dropped >= 15
-    assert stats.grabbed - stats.delivered - stats.dropped in (0, 1)
+    idx, newest, ages, stamp_lags, seqs = (np.array(c) for c in zip(*reads))
+    assert np.array_equal(idx, newest)
+    assert np.all((ages >= -EPS) & (ages < period)) and ages.max() > 0.5 * period
+    assert np.all(np.abs(stamp_lags) < EPS)
+    assert np.all(np.diff(seqs) > 0)
+    assert stats.delivered == 26 and stats.dropped == stats.grabbed - stats.delivered == made - 25
+    assert frame_index(late.image) == made + 2 and late.t_s - cap.produced_at(made + 2) == pytest.approx(0.3 * period)
     assert cap.props[cv2.CAP_PROP_BUFFERSIZE] == 1.0
 
 
 def test_opencv_default_queue_would_hand_out_stale_frames():
     """The fake reproduces what the grab thread is for: read() on a 4-buffer queue is 3 periods old."""
-    cap = FakeDevice().open(0)
+    clock = ManualClock()
+    cap = FakeDevice(clock=clock).open(0)
     cap.set(cv2.CAP_PROP_FPS, 30.0)
     cap.read()
     ages = []
     for _ in range(6):
-        time.sleep(0.2)
+        clock.advance(0.2)                             # the consumer is busy for 6 periods
         ok, img = cap.read()
-        ages.append(time.monotonic() - cap.produced_at(frame_index(img)))
-    assert min(ages) > 2.5 / 30.0
+        ages.append(clock() - cap.produced_at(frame_index(img)))
+    assert min(ages) >= 3 / 30.0 - EPS and max(ages) < 4 / 30.0
 
 
 def test_read_never_repeats_a_frame_and_times_out_with_none():
-    dev = FakeDevice(modes=[Mode("MJPG", 640, 480, (10.0,))])
-    with open_camera(None, settings(rate_hz=10.0), capture_factory=dev.open, mode_lister=dev.list_modes) as cam:
-        first = cam.read(timeout_s=1.0)
-        t = time.monotonic()
-        assert cam.read(timeout_s=0.02) is None            # the next frame is ~100 ms away
-        assert time.monotonic() - t < 0.09                  # returned before that frame came
-        second = cam.read(timeout_s=1.0)
-        assert second.seq == first.seq + 1
-        assert abs((second.t_s - first.t_s) - 0.1) < 0.05
+    clock = ManualClock()
+    dev = FakeDevice(modes=[Mode("MJPG", 640, 480, (10.0,))], clock=clock)
+    with open_camera(None, settings(rate_hz=10.0), capture_factory=dev.open, mode_lister=dev.list_modes,
+                     clock=clock) as cam:
+        first = cam.read(timeout_s=WAIT_S)
+        clock.advance(0.099)                           # the next frame is made at +0.1 s
+        assert cam.read(timeout_s=0.05) is None        # its timeout, not the next frame, ends it
+        assert cam.connected
+        clock.advance(0.001)
+        second = cam.read(timeout_s=WAIT_S)
+    assert second.seq == first.seq + 1 and frame_index(second.image) == frame_index(first.image) + 1
+    assert second.t_s - first.t_s == pytest.approx(0.1, abs=EPS)
 
 
 # ---- unplug and re-plug -----------------------------------------------------------------
 def test_unplug_is_reported_at_once_then_retried_with_backoff_and_resumes():
     dev = FakeDevice()
     events = []
-    s = settings(reconnect_min_s=0.05, reconnect_max_s=0.2)
+    # The stall timer is 5 s here, so only the failed grab can report the loss. The back-off
+    # waits for real (Event.wait): its schedule is checked from below (a loaded machine only
+    # makes waits longer) and its cap against what doubling would give.
+    s = settings(stall_timeout_s=5.0, reconnect_min_s=0.02, reconnect_max_s=0.08)
     with open_camera(None, s, capture_factory=dev.open, mode_lister=dev.list_modes,
-                     on_status=lambda ok, msg: events.append((time.monotonic(), ok, msg))) as cam:
+                     on_status=lambda ok, msg: events.append((ok, msg))) as cam:
         for _ in range(3):
-            before = cam.read(timeout_s=1.0)
-        t_unplug = time.monotonic()
-        dev.plugged = False
-        while not events and time.monotonic() - t_unplug < 1.0:
-            time.sleep(0.002)
-        assert events and events[-1][1] is False and events[-1][0] - t_unplug < 0.1   # at once
-        assert not cam.connected
+            before = cam.read(timeout_s=WAIT_S)
         opens_at_unplug = dev.opens
-        time.sleep(1.0)
-        retries = dev.opens - opens_at_unplug
-        # Back-off 0.05, 0.1, 0.2, 0.2 ... s: about 6 tries in 1 s, not one per frame period.
-        assert 3 <= retries <= 9, retries
+        dev.plugged = False
+        assert wait_until(lambda: events, WAIT_S)
+        assert events == [(False, "grab failed (device unplugged or stopped)")] and not cam.connected
+        assert wait_until(lambda: dev.opens - opens_at_unplug >= 8, WAIT_S)
         assert cam.read(timeout_s=0.1) is None
+        gaps = np.diff(dev.open_wall_s[opens_at_unplug:opens_at_unplug + 8])
+        # 0.02 s doubling to 0.08 s: 0.02, 0.04, 0.08, 0.08 ... (doubling on would be 0.16, 0.32, 0.64)
+        assert np.all(gaps >= np.array([0.02, 0.04, 0.08, 0.08, 0.08, 0.08, 0.08]) - 0.003), gaps
+        assert gaps[4:].min() < 0.3, gaps
         dev.plugged = True
-        t_replug = time.monotonic()
-        after = cam.read(timeout_s=2.0)
+        after = cam.read(timeout_s=WAIT_S)
         assert after is not None and after.seq > before.seq
-        assert time.monotonic() - t_replug < s.reconnect_max_s + 0.3
         assert cam.connected
         stats = cam.stats
     assert stats.losses == 1 and stats.reconnects == 1
-    assert [ok for _, ok, _ in events] == [False, True]
+    assert [ok for ok, _ in events] == [False, True]
 
 
 def test_a_device_that_stops_sending_is_reported_lost_after_the_stall_timeout():
-    dev = FakeDevice()
-    with open_camera(None, settings(stall_timeout_s=0.2), capture_factory=dev.open,
-                     mode_lister=dev.list_modes) as cam:
-        assert cam.read(timeout_s=1.0) is not None
+    clock = ManualClock()
+    dev = FakeDevice(clock=clock)
+    events = []
+    with open_camera(None, settings(stall_timeout_s=0.2), capture_factory=dev.open, mode_lister=dev.list_modes,
+                     clock=clock, on_status=lambda ok, msg: events.append((ok, msg))) as cam:
+        assert cam.read(timeout_s=WAIT_S) is not None
         # Freeze the device: grab blocks (frames far in the future), as a hung driver would.
         dev.last_capture._t0 += 3600.0
-        t = time.monotonic()
-        assert cam.read(timeout_s=2.0) is None
-        assert 0.15 < time.monotonic() - t < 0.6
-        assert not cam.connected and cam.stats.losses == 1
+        clock.advance(0.19)
+        assert cam.read(timeout_s=0.05) is None and cam.connected       # 0.19 s without a frame: not yet
+        clock.advance(0.02)
+        assert cam.read(timeout_s=0.05) is None and not cam.connected   # 0.21 s: lost
+        assert cam.stats.losses == 1 and events == [(False, "no frame for 0.21 s")]
         dev.last_capture._t0 -= 3600.0
-        assert cam.read(timeout_s=1.0) is not None and cam.connected
+        assert cam.read(timeout_s=WAIT_S) is not None and cam.connected
 
 
 # ---- negotiation and device names ------------------------------------------------------
@@ -249,7 +284,7 @@ def test_refused_mode_is_a_clear_error_listing_what_the_device_offers():
     assert "\n" not in msg
     # The same device opens when asked for what it has.
     with open_camera(None, settings(rate_hz=60.0), capture_factory=dev.open, mode_lister=dev.list_modes) as cam:
-        assert cam.read(timeout_s=1.0).image.shape == (480, 640, 3)
+        assert cam.read(timeout_s=WAIT_S).image.shape == (480, 640, 3)
 
 
 def test_ntsc_rate_is_accepted_within_the_configured_tolerance():
@@ -258,7 +293,7 @@ def test_ntsc_rate_is_accepted_within_the_configured_tolerance():
     dev = FakeDevice(modes=[Mode("YUYV", 720, 480, (29.97,))])
     ntsc = dict(pixel_format="YUYV", width_px=720, height_px=480, rate_hz=30.0)
     with open_camera(None, settings(**ntsc), capture_factory=dev.open, mode_lister=dev.list_modes) as cam:
-        assert cam.read(timeout_s=1.0) is not None
+        assert cam.read(timeout_s=WAIT_S) is not None
     with pytest.raises(CaptureError, match="rate 29.97 Hz"):
         open_camera(None, settings(**ntsc, rate_tolerance_frac=0.0005), capture_factory=dev.open,
                     mode_lister=dev.list_modes)
@@ -335,7 +370,7 @@ def test_device_found_by_name_fragment(tmp_path):
     dev = FakeDevice()
     with open_camera("pc cam", settings(), capture_factory=dev.open, mode_lister=dev.list_modes,
                      sysfs_root=root) as cam:
-        assert cam.read(timeout_s=1.0) is not None
+        assert cam.read(timeout_s=WAIT_S) is not None
     assert dev.targets == ["/dev/video2"]
 
 
@@ -345,17 +380,17 @@ def test_replugged_receiver_is_found_again_under_its_new_node(tmp_path):
     dev = FakeDevice()
     with open_camera("pc cam", settings(), capture_factory=dev.open, mode_lister=dev.list_modes,
                      sysfs_root=root) as cam:
-        assert cam.read(timeout_s=1.0) is not None
+        assert cam.read(timeout_s=WAIT_S) is not None
         dev.plugged = False
         shutil.rmtree(root / "video2")
         shutil.rmtree(root / "video3")
-        time.sleep(0.15)                               # a few retries find no such device
+        # the retries find no such device, and say so
+        assert wait_until(lambda: "no video capture device whose name contains it" in cam.last_error, WAIT_S)
         (root / "video4").mkdir()
         (root / "video4" / "name").write_text("USB2.0 PC CAMERA: USB2.0 PC CAM\n")
         (root / "video4" / "index").write_text("0\n")
         dev.plugged = True
-        assert cam.read(timeout_s=2.0) is not None and cam.connected
-        assert "no video capture device whose name contains it" in cam.last_error
+        assert cam.read(timeout_s=WAIT_S) is not None and cam.connected
     assert dev.targets[0] == "/dev/video2" and dev.targets[-1] == "/dev/video4"
 
 
@@ -472,28 +507,31 @@ def test_folder_as_fast_as_possible_delivers_every_frame_in_order(tmp_path):
 
 def test_video_paced_in_real_time_and_dropping_under_a_slow_consumer(tmp_path):
     path = tmp_path / "clip.avi"
-    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 20.0, (64, 48))
-    for k in range(24):
+    rate_hz, n = 10.0, 16
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), rate_hz, (64, 48))
+    for k in range(n):
         w.write(np.full((48, 64, 3), 10 * k, np.uint8))
     w.release()
     t = time.monotonic()
     with open_camera(f"file:{path}", settings(), realtime=True) as cam:
-        fast = [cam.read(1.0) for _ in range(8)]                  # keeping up: every frame
+        fast = [cam.read(WAIT_S) for _ in range(6)]               # keeping up: every frame
         slow = []
-        while (f := cam.read(1.0)) is not None:
-            time.sleep(0.12)                                      # slower than 50 ms a frame
+        while (f := cam.read(WAIT_S)) is not None:
+            time.sleep(2.5 / rate_hz)                             # 2.5 periods a frame
             slow.append(f)
         stats = cam.stats
         assert cam.ended
     elapsed = time.monotonic() - t
     seqs = [f.seq for f in fast]
-    # A consumer that keeps up gets every frame; allow one lost to a scheduling hiccup of the
-    # shared CI machine (the period is 50 ms).
-    assert seqs[0] == 0 and all(b > a for a, b in zip(seqs, seqs[1:])) and seqs[-1] <= 8
-    assert np.median(np.diff([f.t_s for f in fast])) == pytest.approx(0.05, abs=0.01)
-    assert elapsed > 23 / 20.0 - 0.02
-    assert stats.dropped > 0 and stats.delivered == 8 + len(slow)
-    assert len(slow) < 24 - 8
+    # A consumer that keeps up gets every frame (one may be lost should this process not run
+    # for a whole 100 ms period), never one before its time in the recording.
+    assert seqs[0] == 0 and all(b > a for a, b in zip(seqs, seqs[1:])) and seqs[-1] <= 6
+    assert all(f.t_s - fast[0].t_s >= f.seq / rate_hz - 0.005 for f in fast + slow)
+    assert np.median(np.diff([f.t_s for f in fast])) == pytest.approx(1 / rate_hz, abs=0.02)
+    assert elapsed >= (n - 1) / rate_hz - 0.02
+    # A slow one gets the newest frame each time; the ones it missed are counted as dropped.
+    assert all(b.seq > a.seq for a, b in zip(slow, slow[1:])) and np.mean(np.diff([f.seq for f in slow])) >= 1.5
+    assert stats.dropped > 0 and stats.delivered == 6 + len(slow) and len(slow) < n - 6
 
 
 def test_missing_file_is_a_one_line_error(tmp_path):

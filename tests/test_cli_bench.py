@@ -1,6 +1,7 @@
 """`groundstation bench` as a user runs it: figures on stdout, clear errors on bad input,
 memory that does not grow with --frames."""
 import json
+import re
 import subprocess
 import sys
 import tracemalloc
@@ -58,12 +59,52 @@ def test_bench_on_a_video_file(tmp_path):
     assert out["source"] == str(path) and out["frontend_vs_bare"] > 0
 
 
-def test_bench_human_output_names_each_stage():
-    r = gs("bench", "--frames", "5")
+def _figures(line: str, label: str) -> list[float]:
+    """The numbers after `label` on a row of the human output ('-' and 'x' dropped)."""
+    assert line.startswith(label), (line, label)
+    return [float(v.rstrip("x")) for v in line[len(label):].replace("/", " ").split() if v != "-"]
+
+
+def test_bench_human_output_gives_each_stage_and_the_ratio_to_the_bare_calls():
+    """What a user reads: each stage timed (median <= p99, all positive), the ratio column
+    agreeing with the figures beside it, the front end / bare ratio printed and plausible (the
+    two run the same work in turn on the same frames), the step and throughput consistent."""
+    r = gs("bench", "--frames", "20")
     assert r.returncode == 0, r.stderr
-    for stage in ("front end", "bare", "detect", "track (LK)", "RANSAC", "undistort", "CPU time", "APF", "field map"):
-        assert stage in r.stdout
-    assert "front end / bare OpenCV calls of the paper's pipeline:" in r.stdout
+    lines = r.stdout.splitlines()
+    head = lines[0]
+    assert head.startswith("groundstation bench: 20 frames 720x480 (built-in synthetic sequence)")
+    assert int(re.search(r"median inliers (\d+)", head).group(1)) >= 80
+    rows = {}
+    for label in ("detect", "track (LK)", "RANSAC", "undistort", "other", "total", "CPU time, all threads"):
+        line = next(l for l in lines if l.startswith(label + " "))
+        rows[label] = _figures(line, label)
+    for label, v in rows.items():
+        if label == "undistort":                          # the front end's own stage: no bare figure
+            assert len(v) == 2 and 0 < v[0] <= v[1], (label, v)
+            continue
+        fe_med, fe_p99, bare_med, bare_p99, ratio = v
+        floor = 0.0 if label == "other" else 1e-3         # "other": bookkeeping, may round to 0
+        assert floor < fe_med <= fe_p99 and floor < bare_med <= bare_p99, (label, v)
+        rounding = 0.006 + ratio * (0.0005 / fe_med + 0.0005 / bare_med)
+        assert ratio == pytest.approx(fe_med / bare_med, abs=rounding), (label, v)
+    fe_total, bare_total = rows["total"][0], rows["total"][2]
+    assert fe_total >= max(rows["detect"][0], rows["track (LK)"][0])
+    m = re.search(r"front end / bare OpenCV calls of the paper's pipeline: ([\d.]+)x \(CPU time: ([\d.]+)x\)",
+                  r.stdout)
+    assert m, r.stdout
+    ratio, cpu_ratio = float(m.group(1)), float(m.group(2))
+    assert ratio == pytest.approx(fe_total / bare_total, abs=0.0005 + ratio * (0.0005 / fe_total + 0.0005 / bare_total))
+    assert 1 / 3 <= ratio <= 3 and 1 / 3 <= cpu_ratio <= 3
+    nav = _figures(next(l for l in lines if l.startswith("navigator step (APF)")), "navigator step (APF)")
+    step = _figures(next(l for l in lines if l.startswith("whole step")), "whole step")
+    apf = _figures(next(l for l in lines if l.startswith("APF alone, 100 features")), "APF alone, 100 features")
+    fmap = _figures(next(l for l in lines if l.startswith("field map 40x30")), "field map 40x30, 100 features")
+    for v in (nav, step, apf, fmap):
+        assert len(v) == 2 and 0 < v[0] <= v[1], v
+    assert step[0] >= fe_total - 0.001 and step[0] >= nav[0] - 0.001    # each step = front end + navigator
+    fps = float(re.search(r"front end \+ navigator throughput: ([\d.]+) frames/s", r.stdout).group(1))
+    assert 0.2 <= fps * step[0] / 1000.0 <= 1.5, (fps, step)
 
 
 def test_missing_and_unreadable_video_exit_2(tmp_path):

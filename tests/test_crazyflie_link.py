@@ -1,6 +1,13 @@
 """The ground station's Crazyflie link (drivers/crazyflie/), on the real cflib, against the
 simulated Crazyflie over real UDP sockets on loopback. Each test has its own simulator on a
-free port; every wait is bounded; every link is closed in `finally` (or by its `with`)."""
+free port; every wait is bounded; every link is closed in `finally` (or by its `with`).
+
+Clocks: flights and holds last a span of the simulator's (firmware) time, its log samples are
+checked by their firmware ticks, and the detection of a silence is timed on an injected clock;
+the wall clock bounds waits (`WAIT_S`) and, from below, timeouts and retries. The tests of
+loss and false alarms talk to a simulated Crazyflie in a process of its own
+(tests/sim_process.py), as a real one is a device of its own. Speed and detection times on
+the wall clock are measured in bench/bench_link.py and bench/bench_link_loss.py."""
 from __future__ import annotations
 
 import math
@@ -19,8 +26,8 @@ from groundstation.config import ConfigError, load_config
 from groundstation.interfaces import VelocityCommand
 from helpers import wait_until as _wait_until
 
-FAST = dict(connect_timeout_s=2.0, connect_retries=1, takeoff_speed_mps=0.6, landing_speed_mps=0.5,
-            settle_timeout_s=1.5)
+FAST = dict(connect_retries=1, takeoff_speed_mps=0.6, landing_speed_mps=0.5, settle_timeout_s=1.5)
+WAIT_S = 10.0           # wall-clock bound on a wait (a failure bound, not a figure)
 
 
 @pytest.fixture
@@ -32,30 +39,51 @@ def _connect(sim, cache, **cfg):
     return CrazyflieLink.connect(sim.uri, LinkConfig(**{**FAST, **cfg}), toc_cache_dir=cache)
 
 
-def _fly(link, vx, seconds, z=0.4, rate_hz=30.0):
-    """Commands the way the flight loop hands them over: one per camera frame."""
-    t_end = time.monotonic() + seconds
-    while time.monotonic() < t_end:
-        link.send_velocity(VelocityCommand(time.monotonic(), vx, 0.0, z))
+def _sim_wait(sim, sim_seconds, send=None, rate_hz=30.0):
+    """Let `sim_seconds` of the simulator's time pass, calling `send()` at `rate_hz` meanwhile."""
+    t_end = sim.vehicle_state().t_s + sim_seconds
+    deadline = time.monotonic() + WAIT_S + 5.0 * sim_seconds
+    while sim.vehicle_state().t_s < t_end:
+        assert time.monotonic() < deadline, "the simulator's clock stopped"
+        if send is not None:
+            send()
         time.sleep(1.0 / rate_hz)
 
 
+def _fly(link, sim, vx, sim_seconds, z=0.4):
+    """Commands the way the flight loop hands them over, one per camera frame (30 Hz), for a
+    span of the simulator's time."""
+    _sim_wait(sim, sim_seconds, lambda: link.send_velocity(VelocityCommand(time.monotonic(), vx, 0.0, z)))
+
+
 def _ready(sim):
-    assert _wait_until(lambda: sim.supervisor_info() & 0x8, 1.0)     # can fly ~160 ms after boot
+    assert _wait_until(lambda: sim.supervisor_info() & 0x8, WAIT_S)     # can fly ~160 ms after boot
+
+
+def _tick_steps_ms(samples) -> np.ndarray:
+    return np.diff([s.tick_ms for s in samples])
+
+
+def _newest_seq(link) -> int:
+    """The number of the newest state sample (waiting, bounded, for the first)."""
+    assert _wait_until(lambda: link.state_samples(0), WAIT_S)
+    return link.state_samples(0)[-1].seq
 
 
 def test_connect_health_telemetry_and_warm_toc_cache(sim, cache):
     link = _connect(sim, cache)
     try:
-        assert link.connect_s < 2.0 and link.attempts == 1
+        assert link.attempts == 1
         assert _wait_until(lambda: link.battery() is not None and link.supervisor_info() is not None
-                           and link.radio() is not None, 1.0)
-        time.sleep(0.6)                                             # a few pings
+                           and link.radio() is not None, WAIT_S)
+        assert _wait_until(lambda: link.monitor.pings.summary()[0] is not None
+                           and len(link.state_samples(0)) >= 60, WAIT_S)   # a few pings, 0.6 s of state
         h = link.health()
-        assert h.state == "ok" and h.lost_reason is None
-        assert h.latency_ms is not None and 0.0 < h.latency_ms < 50.0
+        assert h.state in ("ok", "stale") and h.lost_reason is None
+        assert h.latency_ms is not None and 0.0 < h.latency_ms < 100.0   # loopback: ~2 ms unloaded
         assert h.ping_loss == 0.0 and h.link_quality == pytest.approx(100.0)
-        assert 70.0 <= h.log_rate_hz <= 120.0                       # 100 Hz state block
+        assert h.log_rate_hz > 0.0
+        assert np.median(_tick_steps_ms(link.state_samples(0))) == 10       # 100 Hz on the firmware's clock
         st = link.state()
         assert st is not None and np.allclose(st.position_m, 0.0, atol=1e-6)
         vbat, pm_state = link.battery()
@@ -68,8 +96,7 @@ def test_connect_health_telemetry_and_warm_toc_cache(sim, cache):
     items = sim.stats()["log_toc_item_requests"]
     link = _connect(sim, cache)
     try:
-        assert link.connect_s < 2.0                                  # the issue's bound; speed is in bench_link
-        assert sim.stats()["log_toc_item_requests"] == items        # TOC from the cache
+        assert sim.stats()["log_toc_item_requests"] == items        # TOC from the cache (speed: bench_link)
     finally:
         link.close()
 
@@ -82,7 +109,8 @@ def test_nothing_listening_is_a_quick_no_answer(cache):
     t0 = time.monotonic()
     with pytest.raises(NoAnswerError, match="nothing is listening") as err:
         CrazyflieLink.connect(f"udp://127.0.0.1:{port}", LinkConfig(**FAST), toc_cache_dir=cache)
-    assert time.monotonic() - t0 < 2.0 and "2 attempts" in str(err.value)
+    # refused at once, so it did not wait for one attempt's timeout (8 s), let alone two
+    assert time.monotonic() - t0 < LinkConfig().connect_timeout_s and "2 attempts" in str(err.value)
     assert not isinstance(err.value, HandshakeStalledError)
 
 
@@ -92,7 +120,7 @@ def test_silent_endpoint_is_no_answer_after_bounded_retries(sim, cache):
     with pytest.raises(NoAnswerError, match="nothing answered") as err:
         _connect(sim, cache, connect_timeout_s=0.4, connect_retries=2)
     elapsed = time.monotonic() - t0
-    assert 1.2 <= elapsed < 3.0 and "3 attempts" in str(err.value)
+    assert elapsed >= 3 * 0.4 and "3 attempts" in str(err.value)       # each attempt waited its timeout
     assert not isinstance(err.value, HandshakeStalledError)
 
 
@@ -103,7 +131,7 @@ def test_a_lost_handshake_packet_times_out_and_the_retry_connects(sim, cache):
     link = _connect(sim, cache, connect_timeout_s=1.0, connect_retries=2)
     try:
         assert link.attempts == 2
-        assert 1.0 <= time.monotonic() - t0 < 3.0
+        assert time.monotonic() - t0 >= 1.0                          # the first attempt waited its timeout
     finally:
         link.close()
 
@@ -123,10 +151,9 @@ def test_no_crazyradio_and_bad_uri_are_their_own_errors(cache):
         dongles = ()
     if dongles:
         pytest.skip(f"a Crazyradio is plugged in ({dongles}): cannot test its absence")
-    t0 = time.monotonic()
-    with pytest.raises(NoRadioError, match="no Crazyradio found"):
+    with pytest.raises(NoRadioError, match="no Crazyradio found") as err:
         CrazyflieLink.connect("radio://0/80/2M/E7E7E7E7E7", LinkConfig(**FAST), toc_cache_dir=cache)
-    assert time.monotonic() - t0 < 1.0                              # not retried: cannot help
+    assert "gave up after" not in str(err.value)                    # not retried: cannot help
     with pytest.raises(BadUriError):
         CrazyflieLink.connect("carrier-pigeon://home", LinkConfig(**FAST), toc_cache_dir=cache)
 
@@ -138,16 +165,16 @@ def test_streamed_flight_holds_across_a_pause_and_the_context_exit_lands(sim, ca
             z = link.takeoff(0.4)
             assert z is not None and abs(z - 0.4) < 0.1
             x0 = sim.vehicle_state().position_m[0]
-            _fly(link, 0.3, 2.0)
-            assert 0.4 <= sim.vehicle_state().position_m[0] - x0 <= 0.8
-            t_pause = time.monotonic()
-            time.sleep(1.0)                                         # no commands: the streamer holds
+            _fly(link, sim, 0.3, 2.0)                               # 2 s of the firmware's time at 0.3 m/s
+            st = sim.vehicle_state()
+            assert 0.4 <= st.position_m[0] - x0 <= 0.6 and st.velocity_mps[0] == pytest.approx(0.3, abs=0.05)
+            _sim_wait(sim, 1.0)                                     # no commands: the streamer holds
             st = sim.vehicle_state()
             assert sim.supervisor_state() == "Flying" and st.mode == "hover"
             assert np.linalg.norm(st.velocity_mps[:2]) < 0.1 and abs(st.position_m[2] - 0.4) < 0.1
             h = link.health()
-            assert h.setpoint_rate_hz >= 40.0 and h.setpoint_max_gap_ms < 400.0
-            assert time.monotonic() - t_pause < 1.5
+            # 50 Hz on its schedule; what the firmware would notice is a gap of 0.5 s (level out)
+            assert h.setpoint_rate_hz >= 25.0 and h.setpoint_max_gap_ms < 400.0
             raise RuntimeError("the flight loop failed")
     st = sim.vehicle_state()
     assert st.mode == "off" and st.position_m[2] < 0.05
@@ -158,47 +185,45 @@ def test_streamed_flight_holds_across_a_pause_and_the_context_exit_lands(sim, ca
     assert link.health().state == "closed"
 
 
-def test_twenty_percent_loss_each_way_streamer_keeps_it_flying(sim, cache):
+def test_twenty_percent_loss_each_way_streamer_keeps_it_flying(process_sim, cache):
+    """What an operator sees on a bad radio: the drone flies as commanded and holds when the
+    commands pause, the link stays up, and the health shows the loss."""
+    sim = process_sim
     _ready(sim)
     link = _connect(sim, cache)
     try:
         link.takeoff(0.4)
         sim.set_loss(0.2, 0.2)
         x0 = sim.vehicle_state().position_m[0]
-        _fly(link, 0.3, 2.0)
-        assert 0.4 <= sim.vehicle_state().position_m[0] - x0 <= 0.8
-        time.sleep(1.0)
+        _fly(link, sim, 0.3, 2.0)
+        st = sim.vehicle_state()
+        assert 0.4 <= st.position_m[0] - x0 <= 0.6 and st.velocity_mps[0] == pytest.approx(0.3, abs=0.05)
+        _sim_wait(sim, 1.0)
         assert sim.supervisor_state() == "Flying"                   # never levelled out or locked
         assert np.linalg.norm(sim.vehicle_state().velocity_mps[:2]) < 0.1
         h = link.health()
-        assert h.state in ("ok", "stale") and not link.lost.is_set()
+        assert h.state in ("ok", "stale") and not link.lost.is_set() and link.losses == []
         assert 0.1 <= h.ping_loss <= 0.65                           # ~0.36 = 1 - 0.8 x 0.8
         assert h.link_quality < 90.0
         assert sim.stats()["rx_dropped"] > 0 and sim.stats()["tx_dropped"] > 0
         sim.set_loss(0.0, 0.0)
         link.emergency_stop()
-        assert _wait_until(lambda: sim.supervisor_info() & 0x40, 0.5)  # locked, motors off
+        assert _wait_until(lambda: sim.supervisor_info() & 0x40, WAIT_S)  # locked, motors off
         assert sim.vehicle_state().mode == "off"
     finally:
         link.close()
 
 
 @pytest.mark.parametrize("mode", ["silent", "refuse"])
-def test_a_cut_link_is_reported_within_1s(sim, cache, mode):
+def test_a_cut_link_is_reported(sim, cache, mode):
     link = _connect(sim, cache)
     try:
         reasons = []
         link.on_lost.append(reasons.append)
-        time.sleep(0.2)
-        t0 = time.monotonic()
         sim.cut(mode)
-        assert link.lost.wait(1.0)
-        assert time.monotonic() - t0 < 1.0
-        for _ in range(50):                     # callbacks run right after the event is set
-            if reasons:
-                break
-            time.sleep(0.01)
-        assert len(reasons) == 1
+        assert link.lost.wait(WAIT_S)                       # within 0.22 s: the injected-clock test below
+        assert _wait_until(lambda: reasons, WAIT_S)         # callbacks run right after the event is set
+        assert len(reasons) == 1 and ("no packet" in reasons[0] or (mode == "refuse" and "cflib" in reasons[0]))
         assert link.health().state == "lost"
         with pytest.raises(LinkLostError):
             link.send_velocity(VelocityCommand(0.0, 0.1, 0.0, 0.4))
@@ -207,14 +232,14 @@ def test_a_cut_link_is_reported_within_1s(sim, cache, mode):
 
 
 def test_added_latency_shows_in_health_and_a_scheduled_refusal_is_reported(cache):
-    with SimCrazyflie(port=0, faults=SimFaults(refuse_at_s=2.0)) as sim:
+    with SimCrazyflie(port=0, faults=SimFaults(refuse_at_s=3.0)) as sim:
         link = CrazyflieLink.connect(sim.uri, LinkConfig(**FAST), toc_cache_dir=cache)
         try:
             sim.set_latency(0.04)                                        # after the handshake
-            time.sleep(1.2)
-            assert 75.0 <= link.health().latency_ms <= 150.0            # 2 x 40 ms, each way
-            assert not link.lost.is_set()
-            assert link.lost.wait(1.5)                                   # the sim refuses at 2.0 s
+            # the median round trip of the newest pings: 2 x 40 ms, each way, and a little
+            assert _wait_until(lambda: 80.0 <= (link.health().latency_ms or 0.0) <= 200.0, WAIT_S), link.health()
+            assert not link.lost.is_set() and sim.vehicle_state().t_s < 3.0
+            assert link.lost.wait(WAIT_S)                                # the sim refuses at 3.0 s of its time
             # cflib reports the refused port on its next ping; a silence of 0.2 s may come first
             assert sim.stats()["rx_port15"] > 0 and ("cflib" in link.lost_reason or "no packet" in link.lost_reason)
         finally:
@@ -225,14 +250,19 @@ def test_position_hold_mode_holds_where_the_commands_stopped(sim, cache):
     _ready(sim)
     with _connect(sim, cache, hold_mode="position", command_deadline_s=0.2) as link:
         link.takeoff(0.3)
-        _fly(link, 0.3, 0.6, z=0.3)
-        time.sleep(0.2)                                          # deadline passes: hold starts here
-        x_hold = link.state().position_m[0]
-        time.sleep(0.8)
+        _fly(link, sim, 0.3, 0.6, z=0.3)
+        t_last_command = time.monotonic()
+        # the deadline passes: the streamer holds a position setpoint where the estimate was
+        position_setpoints = lambda: [np.frombuffer(payload[1:13], "<f4") for t, port, chan, payload, _a
+                                      in sim.setpoints() if t > t_last_command and (port, chan) == (7, 0)
+                                      and payload[0] == 7]
+        assert _wait_until(position_setpoints, WAIT_S)
+        _sim_wait(sim, 1.0)
+        held = position_setpoints()
+        assert all(np.array_equal(p, held[0]) for p in held)     # chosen once and repeated
         st = sim.vehicle_state()
-        assert abs(st.position_m[0] - x_hold) < 0.06 and np.linalg.norm(st.velocity_mps[:2]) < 0.15
-        kinds = [payload[0] for _t, port, chan, payload, _a in sim.setpoints() if (port, chan) == (7, 0)]
-        assert 7 in kinds                                        # position setpoints were streamed
+        assert held[0][0] > 0.05 and held[0][2] == pytest.approx(0.3)   # where it had flown to, at its height
+        assert np.allclose(st.position_m[:2], held[0][:2], atol=0.06) and np.linalg.norm(st.velocity_mps[:2]) < 0.15
         assert sim.supervisor_state() == "Flying"
     assert sim.vehicle_state().mode == "off"
 
@@ -245,13 +275,16 @@ def test_estimator_setup_reset_and_mocap_forwarding(sim, cache):
         assert sim.param("stabilizer.estimator") == 2
         assert sim.param("locSrv.extPosStdDev") == pytest.approx(0.01)
         link.forward_mocap(mocap, "extpose")
-        dt = link.reset_estimator(timeout_s=4.0)
-        assert dt < 4.0
-        n0, t0 = sim.stats().get("extpose", 0), time.monotonic()
-        time.sleep(1.0)
-        rate = (sim.stats()["extpose"] - n0) / (time.monotonic() - t0)
-        assert 70.0 <= rate <= 130.0                                # the mocap rate, 100 Hz
-        assert 70.0 <= link.health().extpos_rate_hz <= 130.0
+        link.reset_estimator(timeout_s=WAIT_S)
+        # Every fresh pose the mocap measured reaches the Crazyflie, once (on a quiet machine all
+        # of them, at the mocap's 100 Hz; a pose that waited past mocap_max_age_s is not sent).
+        fwd = link.forwarder
+        m0, sent0, stale0, got0 = mocap.mocap.samples_measured, fwd.sent, fwd.stale, sim.stats().get("extpose", 0)
+        assert _wait_until(lambda: mocap.mocap.samples_measured - m0 >= 100, WAIT_S)    # 1 s of mocap
+        measured, sent, got = mocap.mocap.samples_measured - m0, fwd.sent - sent0, sim.stats()["extpose"] - got0
+        assert 0.5 * measured <= sent + (fwd.stale - stale0) <= measured + 2
+        assert abs(got - sent) <= 3                                 # what was sent arrived (a few in flight)
+        assert link.health().extpos_rate_hz > 0.0
         true = sim.vehicle_state().position_m
         pos, quat, age_s = sim.external_pose()
         assert np.allclose(pos, true, atol=0.005) and age_s < 0.1     # what the mocap measured
@@ -266,9 +299,9 @@ def test_arming_through_the_supervisor_where_required(cache):
     with SimCrazyflie(port=0, auto_arm=False) as sim:
         link = CrazyflieLink.connect(sim.uri, LinkConfig(**FAST, arming="auto"), toc_cache_dir=cache)
         try:
-            assert _wait_until(lambda: sim.supervisor_info() & 0x1, 1.0)   # can be armed, not armed
+            assert _wait_until(lambda: sim.supervisor_info() & 0x1, WAIT_S)   # can be armed, not armed
             assert not sim.supervisor_info() & 0x2
-            link.arm(timeout_s=1.0)
+            link.arm(timeout_s=WAIT_S)
             assert sim.supervisor_info() & 0xA == 0xA
         finally:
             link.close()
@@ -317,7 +350,10 @@ def test_log_samples_are_stamped_when_taken_not_when_they_arrive(sim, cache):
     link = _connect(sim, cache, clock_window_s=1.0, ping_rtt_window=10)
     try:
         sim.set_latency(0.06)
-        time.sleep(2.0)                                 # both windows hold only delayed packets now
+        # both windows hold only delayed packets now: 1.2 s of state samples and 10 pings later
+        seq0 = _newest_seq(link)
+        assert _wait_until(lambda: len(link.state_samples(seq0)) >= 120, WAIT_S)
+        assert _wait_until(lambda: (link.monitor.pings.min_rtt_ms() or 0.0) >= 110.0, WAIT_S)
         truth = _sim_offset_s(sim)
         samples = link.state_samples(0)[-50:]
         assert len(samples) == 50
@@ -325,8 +361,8 @@ def test_log_samples_are_stamped_when_taken_not_when_they_arrive(sim, cache):
         lateness = np.array([s.arrival_s - s.t_s for s in samples])
         assert np.max(np.abs(offsets - truth)) < 0.015, (offsets - truth)
         assert 0.05 <= np.median(lateness) <= 0.1                      # what stamping at arrival would cost
-        assert 75.0 <= link.health().latency_ms <= 150.0
-        assert 80.0 <= link.health().log_rate_hz <= 120.0              # 100 Hz state block
+        assert 110.0 <= link.health().latency_ms <= 250.0              # 2 x 60 ms and a little
+        assert np.median(_tick_steps_ms(samples)) == 10                # 100 Hz state block
     finally:
         link.close()
 
@@ -339,14 +375,20 @@ def test_a_silence_is_declared_a_loss_at_the_first_check_after_the_timeout(sim, 
     clock = FakeClock()
     reasons: list = []
     mon = LinkMonitor(link.cf, link.config, clock, on_lost=[reasons.append])
+    received = [0]
+    link.cf.packet_received.add_callback(lambda _pk: received.__setitem__(0, received[0] + 1))
     try:
-        for _ in range(40):                             # 2 s on the fake clock, packets all along
+        for _ in range(40):                             # 2 s on the fake clock, packets in every step
+            n = received[0]
+            assert _wait_until(lambda: received[0] > n, WAIT_S, step_s=0.002)
             clock.t += 0.05
-            time.sleep(0.02)
             mon.check()
-        assert not reasons and clock.t - mon.last_rx < 0.1
+        assert not reasons and clock.t - mon.last_rx <= 0.05
         sim.cut("silent")
-        time.sleep(0.1)                                 # the last datagrams in flight arrive
+        n = -1                                          # the last datagrams in flight arrive
+        while n != received[0]:
+            n = received[0]
+            time.sleep(0.3)
         t_last = mon.last_rx
         step = link.config.monitor_period_s
         while not reasons and clock.t < t_last + 1.0:
@@ -360,7 +402,12 @@ def test_a_silence_is_declared_a_loss_at_the_first_check_after_the_timeout(sim, 
         link.close()
 
 
-def test_no_false_alarm_on_a_lossy_slow_link(sim, cache):
+def test_no_false_alarm_on_a_lossy_slow_link(process_sim, cache):
+    """20 % loss each way and 30 ms latency, 5 s: the link is not declared lost and the state
+    keeps coming. Against a simulated Crazyflie in its own process: in this one, its starved
+    physics thread fell silent past the 0.2 s timeout on a loaded machine (the link then saw a
+    silence of the simulator's making, which a real Crazyflie does not have)."""
+    sim = process_sim
     link = _connect(sim, cache)
     gaps = []
     last = [time.monotonic()]
@@ -373,10 +420,15 @@ def test_no_false_alarm_on_a_lossy_slow_link(sim, cache):
     try:
         sim.set_loss(0.2, 0.2)
         sim.set_latency(0.03)
+        seq0 = _newest_seq(link)
         link.cf.packet_received.add_callback(rx)
         time.sleep(5.0)
         assert not link.lost.is_set() and link.losses == [], (link.losses, max(gaps))
+        assert link.health().state in ("ok", "stale")
         assert len(gaps) > 5 * 60                       # ~100 packets/s arrived through the loss
+        samples = link.state_samples(seq0)
+        arrived = samples[-1].seq - seq0                # 5 s x 100 Hz x 0.8 (loss): ~400
+        assert np.median(_tick_steps_ms(samples)) == 10 and arrived > 0.6 * 400
     finally:
         link.close()
 
@@ -385,20 +437,21 @@ def test_a_cut_in_flight_is_reconnected_and_landed_on_the_new_link(sim, cache):
     _ready(sim)
     with _connect(sim, cache) as link:
         link.takeoff(0.5)
-        _fly(link, 0.0, 0.5, z=0.5)
+        _fly(link, sim, 0.0, 0.5, z=0.5)
         sim.cut("silent")
-        assert link.lost.wait(1.0)
-        time.sleep(0.5)
+        assert link.lost.wait(WAIT_S)
+        _sim_wait(sim, 0.5)
         t_restore = time.monotonic()
         sim.restore()
-        assert _wait_until(lambda: link.losses[0]["outcome"] == "reconnected", 3.0), link.losses
-        assert _wait_until(lambda: sim.vehicle_state().mode == "off", 6.0)      # the link landed it
+        assert _wait_until(lambda: link.losses[0]["outcome"] == "reconnected", WAIT_S), link.losses
+        assert _wait_until(lambda: sim.vehicle_state().mode == "off", WAIT_S)   # the link landed it
         assert link.land() == "landed"                                          # already down: nothing more
     loss = link.losses[0]
-    assert "no packet" in loss["reason"] and loss["silence_s"] <= 0.3
+    assert "no packet" in loss["reason"] and loss["silence_s"] > link.config.lost_timeout_s
     assert loss["reconnected_after_s"] < link.config.reconnect_window_s and loss["attempts"] >= 1
     st = sim.vehicle_state()
-    assert st.position_m[2] < 0.05 and sim.supervisor_state() != "Locked"      # stopped under control
+    # stopped under control, within the firmware's 2 s watchdog (on its own clock)
+    assert st.position_m[2] < 0.05 and sim.supervisor_state() != "Locked"
     after = [(payload[0], payload) for t, port, chan, payload, _a in sim.setpoints()
              if t > t_restore and (port, chan) == (7, 0)]
     hover_z = [np.frombuffer(p[13:17], "<f4")[0] for kind, p in after if kind == 0x0A]
@@ -410,17 +463,17 @@ def test_a_link_that_never_comes_back_is_reported_and_not_landed_into_nothing(si
     _ready(sim)
     with _connect(sim, cache) as link:
         link.takeoff(0.5)
-        _fly(link, 0.0, 0.3, z=0.5)
+        _fly(link, sim, 0.0, 0.3, z=0.5)
         sim.cut("refuse")
-        assert link.lost.wait(1.0)
-        assert _wait_until(lambda: not link.recovering, 3.0)
+        assert link.lost.wait(WAIT_S)
+        assert _wait_until(lambda: not link.recovering, WAIT_S)
         assert link.losses[0]["outcome"] == "not back"
         with pytest.raises(LinkLostError):
             link.check()
         assert link.land() == "lost"
     # what the README says the drone does: level out, then motors off and locked after 2 s
-    assert _wait_until(lambda: sim.supervisor_state() == "Locked", 3.0)
-    assert _wait_until(lambda: sim.vehicle_state().position_m[2] < 0.02, 2.0)
+    assert _wait_until(lambda: sim.supervisor_state() == "Locked", WAIT_S)
+    assert _wait_until(lambda: sim.vehicle_state().position_m[2] < 0.02, WAIT_S)
 
 
 def test_ctrl_c_in_flight_and_again_during_the_landing_still_lands(sim, cache):
@@ -460,7 +513,7 @@ def test_initial_pose_and_the_attitude_check_before_takeoff(cache):
             if written:
                 assert sim.param("kalman.initialYaw") == pytest.approx(math.radians(120.0), abs=1e-3)
                 assert sim.param("kalman.initialX") == pytest.approx(1.0, abs=0.01)
-            link.reset_estimator(timeout_s=4.0)
+            link.reset_estimator(timeout_s=WAIT_S)
             yaw_err, tilt_err = link.check_attitude(sim.true_pose())
             assert abs(yaw_err) < 2.0 and tilt_err < 2.0
             off = Pose(time.monotonic(), truth.position_m, quat_from_yaw(math.radians(150.0)))

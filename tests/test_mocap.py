@@ -1,5 +1,11 @@
 """Motion capture: the simulated mocap in simulated time, the `mock` backend of motioncapture,
-the in-process `sim` source and the `sim://` stream of the simulated Crazyflie."""
+the in-process `sim` source and the `sim://` stream of the simulated Crazyflie.
+
+Rates and ages are checked on the clock that made them: simulated time, a `ManualClock`
+injected into the `sim` source, or the stamps of the stream itself (a median spacing); the
+wall clock only bounds waits (`WAIT_S`) and, from below, latencies. What a loaded machine does
+to the real-time rate is not a property of this code; the health's verdict on a rate is tested
+on an injected clock."""
 from __future__ import annotations
 
 import math
@@ -15,6 +21,20 @@ from drivers.mocap import (MocapConfig, MocapError, MocapSource, MotionCaptureSo
 from drivers.sim.mocap import SimMocap, SimMocapParams, SimMocapServer, open_sim_mocap
 from groundstation.interfaces import Pose
 from groundstation.rotations import quat_from_matrix
+from helpers import ManualClock, wait_until
+
+WAIT_S = 10.0           # wall-clock bound on a wait (a failure bound, not a figure)
+
+
+def _stamps(src, n: int) -> np.ndarray:
+    """The stamps of the next `n` distinct poses of a source (bounded waits)."""
+    out, last = [], None
+    for _ in range(n):
+        p = src.wait_newer(last, WAIT_S)
+        assert p is not None, "the pose stream stopped"
+        out.append(p.t_s)
+        last = p.t_s
+    return np.array(out)
 
 
 def _moving(t_s: float) -> Pose:
@@ -72,26 +92,27 @@ def test_sim_mocap_is_deterministic_for_a_seed_and_dropouts_pause_the_stream():
 
 
 def test_mock_backend_gives_the_configured_pose_at_its_rate():
-    cfg = MocapConfig(body="cf1", mock_position_m=(0.5, -1.0, 0.25), connect_timeout_s=2.0)
+    cfg = MocapConfig(body="cf1", mock_position_m=(0.5, -1.0, 0.25), connect_timeout_s=WAIT_S)
     with open_mocap("mock", cfg) as src:
-        p = src.wait_newer(None, 1.0)
+        p = src.wait_newer(None, WAIT_S)
         assert p is not None and np.allclose(p.position_m, [0.5, -1.0, 0.25])
         assert np.allclose(p.quat_xyzw, [0, 0, 0, 1])
-        time.sleep(1.1)
-        h = src.health()
-        assert 60.0 <= h.rate_hz <= 130.0 and h.age_s < 0.1    # mock streams 100 Hz
-        newer = src.wait_newer(src.latest().t_s, 0.5)
-        assert newer is not None and newer.t_s > p.t_s
+        # 100 Hz (mocap.mock_rate_hz) by the stamps the worker puts on its frames: 10.2 ms median
+        # spacing measured, with the other core busy too (the mock sleeps a period per frame).
+        spacing = np.median(np.diff(_stamps(src, 101)))
+        assert 1.0 / cfg.mock_rate_hz - 0.001 <= spacing <= 1.5 / cfg.mock_rate_hz
+        assert src.health().rate_hz > 0.0
+        assert wait_until(lambda: src.health().age_s < cfg.max_age_s, WAIT_S)
 
 
 def test_untracked_body_shows_in_health_and_latest_stays_empty():
     # motioncapture's mock streams "cf1"; the ground station asks for "cf9": frames, no body
     ghost = MotionCaptureSource("mock", "mock", {"rigid_bodies": "cf1(0,0,0,1,0,0,0)"}, MocapConfig(body="cf9"))
     try:
-        assert ghost.connected.wait(2.0)
-        time.sleep(0.3)
+        assert ghost.connected.wait(WAIT_S)
+        assert wait_until(lambda: ghost.health().frame_rate_hz > 0, WAIT_S)
         h = ghost.health()
-        assert ghost.latest() is None and not h.healthy and h.frame_rate_hz > 0
+        assert ghost.latest() is None and not h.healthy
         assert "'cf9' not tracked" in h.status and "cf1" in h.status
     finally:
         ghost.close()
@@ -115,7 +136,8 @@ def test_bad_uris_and_unanswered_systems_are_clear_errors():
     t0 = time.monotonic()
     with pytest.raises(MocapError, match="optitrack://127.0.0.1"):
         open_mocap("optitrack://127.0.0.1", MocapConfig(connect_timeout_s=0.5))   # nothing there
-    assert time.monotonic() - t0 < 2.0
+    # its own deadline (motioncapture alone would wait forever); the rest is the worker's start
+    assert 0.5 <= time.monotonic() - t0 < 0.5 + WAIT_S
 
 
 def test_y_up_remap():
@@ -147,22 +169,38 @@ def test_health_follows_rate_and_age_on_an_injected_clock():
 
 
 def test_sim_source_in_real_time_and_its_dropout():
-    t0 = time.monotonic()
+    """The in-process `sim` source on a ManualClock: each step of the clock waits until the
+    source's thread has taken the pose due then, so rates and stamps are exact."""
+    clock = ManualClock()
+    t0 = clock()
     params = SimMocapParams(latency_s=0.01, noise_m=0.0)
-    with open_sim_mocap("sim", MocapConfig(), params, true_pose_fn=lambda t: _moving(t - t0)) as src:
-        p = src.wait_newer(None, 0.5)
-        assert p is not None
-        time.sleep(1.05)
+    cfg = MocapConfig()
+    newest = lambda: (src.latest().t_s if src.latest() is not None else None)
+
+    def until(t_s, expect_newest):
+        clock.set(t_s)
+        if expect_newest is not None:
+            assert wait_until(lambda: newest() is not None and abs(newest() - expect_newest) < 1e-9, WAIT_S)
+
+    with open_sim_mocap("sim", cfg, params, true_pose_fn=lambda t: _moving(t - t0), clock=clock) as src:
+        for k in range(150):                    # 1.5 s: sample k measured at t0 + k/100, delivered 10 ms later
+            until(t0 + 0.01 * k + 0.01, t0 + 0.01 * k)
         h = src.health()
-        assert 70.0 <= h.rate_hz <= 110.0, h
+        assert h.healthy and h.rate_hz == pytest.approx(100.0, abs=1.0), h
         p = src.latest()
-        assert p.position_m[0] == pytest.approx(0.5 * (p.t_s - t0), abs=0.002)   # stamped when measured
-        assert time.monotonic() - p.t_s >= 0.01                                  # and delivered late
-        src.inject_dropout(0.0, 0.4)
-        time.sleep(0.2)
-        assert not src.health().healthy
-        time.sleep(0.4)
-        assert src.wait_newer(None, 0.2) is not None and src.latest().t_s > t0 + 1.3
+        assert p.position_m[0] == pytest.approx(0.5 * (p.t_s - t0), abs=1e-9)   # stamped when measured
+        assert clock() - p.t_s == pytest.approx(params.latency_s)                 # and delivered late
+        src.inject_dropout(0.0, 0.4)            # samples measured in the next 0.4 s are lost
+        until(t0 + 1.51, t0 + 1.50)             # the one measured just before still arrives
+        for k in range(151, 160):
+            until(t0 + 0.01 * k + 0.01, None)
+        time.sleep(0.05)                        # let the source's thread look (it finds nothing new)
+        assert newest() == pytest.approx(t0 + 1.50) and not src.health().healthy
+        assert "old" in src.health().status
+        for k in range(160, 190):
+            until(t0 + 0.01 * k + 0.01, None)
+        until(t0 + 1.91, t0 + 1.90)             # the first sample after the dropout
+        assert src.latest().position_m[0] == pytest.approx(0.5 * 1.90)
 
 
 def test_sim_stream_of_the_simulated_crazyflie():
@@ -171,15 +209,17 @@ def test_sim_stream_of_the_simulated_crazyflie():
                             body="cf", noise_m=0.0, latency_s=0.01)
     try:
         port = server.address[1]
-        with open_sim_mocap(f"sim://127.0.0.1:{port}", MocapConfig(body="cf", connect_timeout_s=2.0)) as src:
-            p = src.wait_newer(None, 1.0)
+        with open_sim_mocap(f"sim://127.0.0.1:{port}", MocapConfig(body="cf", connect_timeout_s=WAIT_S)) as src:
+            p = src.wait_newer(None, WAIT_S)
             assert np.allclose(p.position_m, truth.position_m) and np.allclose(p.quat_xyzw, truth.quat_xyzw)
-            assert 0.009 <= time.monotonic() - p.t_s < 0.2
-            time.sleep(0.6)
-            assert src.health().rate_hz >= 50.0
-        with open_sim_mocap(f"sim://127.0.0.1:{port}", MocapConfig(body="other", connect_timeout_s=2.0)) as src:
-            time.sleep(0.3)
-            assert src.latest() is None and "not tracked" in src.health().status
+            # stamped when measured: at least the stream's 10 ms latency before it is seen here
+            assert 0.009 <= time.monotonic() - p.t_s < 1.0
+            spacing = np.median(np.diff(_stamps(src, 51)))             # 100 Hz
+            assert 0.009 <= spacing <= 0.015, spacing
+            assert src.health().rate_hz > 0.0
+        with open_sim_mocap(f"sim://127.0.0.1:{port}", MocapConfig(body="other", connect_timeout_s=WAIT_S)) as src:
+            assert wait_until(lambda: "not tracked" in src.health().status, WAIT_S)
+            assert src.latest() is None
     finally:
         server.close()
     with pytest.raises(MocapError, match="no pose stream"):
