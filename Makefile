@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test demo bench clean
+.PHONY: install test test-hardware demo bench clean
 
 install: $(STAMP)
 
@@ -16,6 +16,11 @@ $(STAMP): pyproject.toml
 
 test: install
 	$(BIN)/python -m pytest -q
+
+# Opt-in: real devices named by GS_CF_URI, GS_CAMERA, GS_MOCAP (GS_ALLOW_FLIGHT=1 for the hop);
+# see tests/hardware/conftest.py. `make test` never collects tests/hardware (needs --hardware).
+test-hardware: install
+	$(BIN)/python -m pytest -v -ra --hardware tests/hardware
 
 # The paper's first claim, in one minute: the same 10 m mission over a floor whose straight line
 # is feature-poor, flown passively (goal velocity alone) and actively (the potential field).
