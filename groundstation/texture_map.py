@@ -1,0 +1,228 @@
+"""Texture map: a world-frame grid of what the camera has seen of the floor (issue 11).
+
+Beyond the paper: its field reacts to the current frame and forgets. This map remembers, per
+floor cell, whether trackable texture was there, learned only through the camera: each frame
+the front end's inliers, the corners RANSAC rejected and the camera's footprint are projected
+onto the floor plane with the pose the loop already has (motion capture or the odometry) and
+the attitude and height it gives the odometry (`odometry.floor_points`). Never the simulator's
+floor picture.
+
+Per cell three counts accumulate: frames the cell lay inside the footprint (`seen`), inliers
+that fell in it (`hits`) and rejected corners (`rejected`). Over texture the grid selection
+puts ~4 corners in each of the 24 image cells (about 12 inliers per m² at 1 m, ~0.8 a frame in
+a 0.25 m cell); over plain floor the absolute corner floor leaves none. Texture is sparse at
+the cell's scale (a 0.25 m cell inside one brick face has no corner), so the rate is judged
+over the cell and its 8 neighbours (sums H, S, R over 3 x 3):
+
+    TEXTURED  hits >= 1, H >= textured_rate * S and H >= R
+    PLAIN     seen >= plain_min_frames and not TEXTURED (evidence of absence takes frames)
+    UNSEEN    otherwise (never in view, or not long enough to tell)
+
+Measured on paper_dead_end (one flight, 0.25 m cells, against the world's patches): 2 of 898
+textured cells read plain, 33 of 860 plain cells read textured, all 33 on a texture's edge.
+
+| quantity          | here            | unit / frame                                       |
+|-------------------|-----------------|----------------------------------------------------|
+| cell (i, j)       | row i, column j | i along +y, j along +x; centre origin + (j+.5, i+.5) res |
+| origin            | `origin_xy_m`   | {W} x, y of the lower-left corner of cell (0, 0) [m] |
+| footprint         | `footprint_px`  | the image border inset FOOTPRINT_INSET_PX, projected to the floor |
+
+Update cost is bounded by the footprint (a few hundred cells) and the ~100 points a frame.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from groundstation.camera_model import CameraModel
+from groundstation.odometry import floor_points
+
+UNSEEN, PLAIN, TEXTURED = 0, 1, 2
+CLASS_NAMES = {UNSEEN: "unseen", PLAIN: "plain", TEXTURED: "textured"}
+MAX_CELLS = 250_000          # ours: 125 x 125 m at 0.25 m; a larger extent is refused (memory, planning time)
+FOOTPRINT_INSET_PX = 20.0    # ours: the image border not counted as seen (LK drops tracks leaving the image)
+
+
+@dataclass(frozen=True)
+class TextureMapParams:
+    resolution_m: float = 0.25        # ours: cell side [m]; the footprint at 1 m spans ~14 x 9 cells
+    margin_m: float = 4.0             # ours: extent = start and waypoints +- this, clipped to the geofence
+    textured_rate: float = 0.1        # ours: inliers per frame in view above which a cell is textured
+    plain_min_frames: int = 10        # ours: frames in view without enough inliers before a cell is plain
+
+    @staticmethod
+    def from_config(cfg: dict) -> "TextureMapParams":
+        return TextureMapParams(**cfg["navigation"]["texture_map"])
+
+
+@dataclass(frozen=True)
+class MapSnapshot:
+    """An immutable copy of the classes, made when they change (for the viewer and the log)."""
+    version: int
+    origin_xy_m: np.ndarray         # (2,) {W}
+    resolution_m: float
+    classes: np.ndarray             # (ny, nx) uint8: UNSEEN | PLAIN | TEXTURED
+
+
+def map_extent(start_xy_m, waypoints_xy_m, margin_m: float, geofence_m=None) -> tuple[float, float, float, float]:
+    """(x0, y0, x1, y1) {W} [m]: the start and waypoints' box grown by `margin_m`, clipped to
+    the geofence (xmin, ymin, xmax, ymax) when there is one (the planner never routes outside it)."""
+    pts = np.vstack([np.asarray(start_xy_m, float).reshape(1, 2), np.asarray(waypoints_xy_m, float).reshape(-1, 2)])
+    lo, hi = pts.min(axis=0) - margin_m, pts.max(axis=0) + margin_m
+    if geofence_m is not None:
+        g = np.asarray(geofence_m, float)
+        lo, hi = np.maximum(lo, g[:2]), np.minimum(hi, g[2:])
+        if np.any(hi <= lo):                      # start outside the fence: keep the box
+            lo, hi = pts.min(axis=0) - margin_m, pts.max(axis=0) + margin_m
+    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+
+def points_in_convex(poly_xy: np.ndarray, pts_xy: np.ndarray) -> np.ndarray:
+    """(N,) bool: which points lie inside the convex polygon (K, 2) (either winding)."""
+    a = np.asarray(poly_xy, float)
+    b = np.roll(a, -1, axis=0)
+    e = b - a                                                       # (K, 2) edges
+    rel = pts_xy[:, None, :] - a[None, :, :]                        # (N, K, 2)
+    cross = e[None, :, 0] * rel[:, :, 1] - e[None, :, 1] * rel[:, :, 0]
+    return np.all(cross >= 0, axis=1) | np.all(cross <= 0, axis=1)
+
+
+class TextureMap:
+    """The grid and its counts; `update` once per frame, `classes` and `snapshot()` to read."""
+
+    def __init__(self, params: TextureMapParams, extent_m: tuple[float, float, float, float]):
+        x0, y0, x1, y1 = extent_m
+        res = params.resolution_m
+        nx, ny = max(1, math.ceil((x1 - x0) / res)), max(1, math.ceil((y1 - y0) / res))
+        if nx * ny > MAX_CELLS:
+            raise ValueError(f"texture map: {nx} x {ny} cells at {res} m exceed {MAX_CELLS}: "
+                             f"set a geofence or a coarser navigation.texture_map.resolution_m")
+        self.params = params
+        self.origin_xy_m = np.array([x0, y0], float)
+        self.resolution_m = float(res)
+        self.shape = (ny, nx)
+        self.seen = np.zeros(self.shape, np.int32)
+        self.hits = np.zeros(self.shape, np.float64)
+        self.rejected = np.zeros(self.shape, np.float64)
+        self.classes = np.zeros(self.shape, np.uint8)
+        self.version = 0
+        self._snapshot: MapSnapshot | None = None
+        self._footprint: tuple[CameraModel, np.ndarray] | None = None
+        self.frames = 0
+
+    # ---- geometry ------------------------------------------------------------------------
+    def cell_of(self, xy_m) -> tuple[int, int] | None:
+        """(i, j) of the cell holding `xy_m`, or None outside the map."""
+        j, i = np.floor((np.asarray(xy_m, float).reshape(2) - self.origin_xy_m) / self.resolution_m).astype(int)
+        if 0 <= i < self.shape[0] and 0 <= j < self.shape[1]:
+            return int(i), int(j)
+        return None
+
+    def cell_center(self, i, j) -> np.ndarray:
+        """{W} centre(s) of cell(s) (i, j) [m]; vectorised: returns (..., 2)."""
+        return self.origin_xy_m + (np.stack([np.asarray(j, float), np.asarray(i, float)], axis=-1) + 0.5) * self.resolution_m
+
+    def _flat_index(self, xy_m: np.ndarray) -> np.ndarray:
+        """Flat cell index of each point (N,), -1 outside the map."""
+        if len(xy_m) == 0:
+            return np.zeros(0, np.int64)
+        ij = np.floor((xy_m - self.origin_xy_m) / self.resolution_m).astype(np.int64)
+        ok = (ij[:, 0] >= 0) & (ij[:, 0] < self.shape[1]) & (ij[:, 1] >= 0) & (ij[:, 1] < self.shape[0])
+        return np.where(ok, ij[:, 1] * self.shape[1] + ij[:, 0], -1)
+
+    @staticmethod
+    def footprint_px(camera: CameraModel, inset_px: float) -> np.ndarray:
+        """The image border inset by `inset_px`, as undistorted pixels (8, 2): corners and edge
+        midpoints (distortion bends the edges; the midpoints keep the outline close)."""
+        w, h, d = camera.width_px - 1.0, camera.height_px - 1.0, inset_px
+        raw = np.array([[d, d], [w / 2, d], [w - d, d], [w - d, h / 2], [w - d, h - d], [w / 2, h - d],
+                        [d, h - d], [d, h / 2]])
+        return camera.undistort_points(raw)
+
+    # ---- the update ----------------------------------------------------------------------
+    def update(self, camera: CameraModel, position_xy_m, R_world_from_body, height_m: float,
+               inliers_px, rejected_px) -> bool:
+        """Add one frame: the footprint cells are seen once more, each inlier and rejected corner
+        counts in its cell. Returns whether any cell changed class."""
+        if not (math.isfinite(height_m) and height_m > 0):
+            return False
+        c = np.asarray(position_xy_m, float).reshape(2)
+        if not np.all(np.isfinite(c)):
+            return False
+        R = np.asarray(R_world_from_body, float)
+        if self._footprint is None or self._footprint[0] is not camera:
+            self._footprint = (camera, self.footprint_px(camera, FOOTPRINT_INSET_PX))
+        poly_rel, ok = floor_points(self._footprint[1], camera, R, height_m)
+        if not ok.all():                      # a corner ray misses the floor (tilted far): skip the frame
+            return False
+        poly = poly_rel + c
+        self.frames += 1
+        res = self.resolution_m
+        counted = []
+        for pts in (inliers_px, rejected_px):
+            pts = np.asarray(pts, float).reshape(-1, 2)
+            rel, valid = floor_points(pts, camera, R, height_m) if len(pts) else (np.zeros((0, 2)), np.zeros(0, bool))
+            counted.append(rel[valid] + c)
+        # cells whose centres lie in the footprint: test only its bounding box, which is also
+        # where classes can change (grown to any point that fell in the inset border)
+        every = np.vstack([poly, *counted])
+        lo = np.floor((every.min(axis=0) - self.origin_xy_m) / res).astype(int)
+        hi = np.floor((every.max(axis=0) - self.origin_xy_m) / res).astype(int)
+        j0, i0 = max(lo[0], 0), max(lo[1], 0)
+        j1, i1 = min(hi[0], self.shape[1] - 1), min(hi[1], self.shape[0] - 1)
+        if j1 < j0 or i1 < i0:
+            return False
+        jj, ii = np.meshgrid(np.arange(j0, j1 + 1), np.arange(i0, i1 + 1))
+        centres = self.origin_xy_m + (np.column_stack([jj.ravel(), ii.ravel()]) + 0.5) * res
+        inside = points_in_convex(poly, centres).reshape(jj.shape)
+        self.seen[i0:i1 + 1, j0:j1 + 1] += inside
+        for xy, acc in zip(counted, (self.hits, self.rejected)):
+            idx = self._flat_index(xy)
+            idx = idx[idx >= 0]
+            if len(idx):
+                np.add.at(acc.reshape(-1), idx, 1.0)
+        return self._classify(i0, i1 + 1, j0, j1 + 1)
+
+    def _classify(self, i0: int, i1: int, j0: int, j1: int) -> bool:
+        """Re-class the cells [i0:i1, j0:j1] grown by one (their 3 x 3 sums changed)."""
+        p = self.params
+        ny, nx = self.shape
+        i0, i1, j0, j1 = max(i0 - 1, 0), min(i1 + 1, ny), max(j0 - 1, 0), min(j1 + 1, nx)
+        a0, a1, b0, b1 = max(i0 - 1, 0), min(i1 + 1, ny), max(j0 - 1, 0), min(j1 + 1, nx)
+        pad = ((i0 - a0 == 0) * 1, (a1 - i1 == 0) * 1), ((j0 - b0 == 0) * 1, (b1 - j1 == 0) * 1)
+
+        def pooled(a: np.ndarray) -> np.ndarray:        # 3 x 3 sums over [i0:i1, j0:j1]
+            q = np.pad(a[a0:a1, b0:b1], pad)
+            h, w = i1 - i0, j1 - j0
+            return sum(q[di:di + h, dj:dj + w] for di in range(3) for dj in range(3))
+
+        s, h, r = pooled(self.seen), pooled(self.hits), pooled(self.rejected)
+        own_hits = self.hits[i0:i1, j0:j1]
+        tex = (own_hits >= 1) & (h >= p.textured_rate * np.maximum(s, 1)) & (h >= r)
+        new = np.where(tex, TEXTURED, np.where(self.seen[i0:i1, j0:j1] >= p.plain_min_frames, PLAIN, UNSEEN))
+        old = self.classes[i0:i1, j0:j1]
+        if np.array_equal(new, old):
+            return False
+        old[...] = new.astype(np.uint8)
+        self.version += 1
+        return True
+
+    # ---- reading -------------------------------------------------------------------------
+    def snapshot(self) -> MapSnapshot:
+        """The classes as of now, copied only when they changed since the last snapshot."""
+        if self._snapshot is None or self._snapshot.version != self.version:
+            self._snapshot = MapSnapshot(self.version, self.origin_xy_m.copy(), self.resolution_m,
+                                         self.classes.copy())
+        return self._snapshot
+
+    def counts(self) -> dict[str, int]:
+        """Cells per class (for summaries)."""
+        return {CLASS_NAMES[k]: int(np.count_nonzero(self.classes == k)) for k in CLASS_NAMES}
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Everything needed to save the map with a log (numpy .npz)."""
+        return {"classes": self.classes.copy(), "seen": self.seen.copy(), "hits": self.hits.copy(),
+                "rejected": self.rejected.copy(), "origin_xy_m": self.origin_xy_m.copy(),
+                "resolution_m": np.array(self.resolution_m)}
