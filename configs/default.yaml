@@ -42,6 +42,30 @@ autotune:
   lam_min: 0.3             # ours: paper's lowest tested lambda, used when features are scarce
   lam_max: 0.8             # ours: mostly goal-driven when features are plentiful
 
+navigation:                # beyond the paper (issue 11)
+  planner: texture         # ours: texture (a route over the texture map aims v_g) | off (the paper's method)
+  texture_map:
+    resolution_m: 0.25     # ours: cell side (the 1 m footprint spans ~14 x 9 cells)
+    margin_m: 4.0          # ours: extent = start, waypoints +- this, within the geofence
+    textured_rate: 0.1     # ours: inliers/frame in view (3x3 cells) to be textured (texture ~0.8, plain 0)
+    plain_min_frames: 10   # ours: frames in view without that before a cell is plain
+  route:
+    cost_textured: 1.0     # ours: cost per metre over texture
+    cost_unseen: 4.0       # ours: never seen: optimistic, not free
+    cost_plain: 30.0       # ours: a metre of plain floor = 30 m of texture
+    cost_marked: 60.0      # ours: added where the vehicle stalled
+    tie_break_frac: 0.03   # ours: right of the leg's line costs more: a symmetric fork goes left
+    switch_margin_frac: 0.1  # ours: another route must be this much cheaper
+    lookahead_m: 1.5       # ours: farthest aim point along the route
+    replan_min_frames: 10  # ours: at most one search in this many frames
+    blind_min_m: 0.5       # ours: stuck with this much plain ahead: cross blind
+    blind_lookahead_m: 0.75  # ours: ...beginning this close ahead
+    blind_lam: 1.0         # ours: lambda while crossing (the field would pull back)
+    stall_mark_m: 0.75     # ours: a stall marks cells within this of the point this far ahead
+    stuck_time_s: 2.0      # ours: stuck: over this window the vehicle moved less than...
+    stuck_frac: 0.25       # ours: ...this share of what v_g asked
+    detour_frac: 0.25      # ours: stuck at plain floor: a way round costing more is not tried
+
 capture:
   device: /dev/video0      # ours: /dev/videoN, an index ("0"), a fragment of the device name ("usb2.0 pc cam"), or file:PATH
   pixel_format: YUYV       # ours: YUYV (EasyCap-class card, 720x480 NTSC 30 Hz) | MJPG (UVC receiver, 640x480 60 Hz) | any
@@ -90,6 +114,7 @@ viz:
   trajectory_max_points: 2000    # ours: the trajectory is thinned to half when it grows past this
   trajectory_period_s: 0.2       # ours: the trajectory is re-sent at most this often (a strip of up to 2000 points; at once when tracking changes)
   charge_redraw_deg: 2.0   # ours: the charge map and θ̂_cs segment (functions of the goal direction alone) are re-sent after it turns this much
+  texture_map_period_s: 0.5  # ours: world/texture_map is re-sent at most this often
   opposed_quiet_s: 2.0     # ours: the OPPOSED status flickers near a local minimum: its log warning comes at most this often
   image_plane_m: 0.3       # ours: distance of the image plane from the camera in the 3D view
   floor_max_px: 1024       # ours: the floor picture is downscaled to at most this many pixels a side (3D view only)
@@ -121,7 +146,7 @@ supervisor:
   stall_time_s: 5.0        # ours: STALLED when, over this window, the vehicle moved less than stall_radius_m...
   stall_radius_m: 0.2      # ours: ...
   stall_opposed_frac: 0.3  # ours: ...and at least this share of navigator steps were OPPOSED (v_f against v_g)
-  stall_action: report     # ours: report (the paper's behaviour) | hold | land
+  stall_action: replan     # ours: replan (the planner's; else report) | report (paper) | hold | land
   land_grace_s: 2.0        # ours: a landing ends (motors off) this long after its ramp reached the floor even without a touchdown reading: never wait forever
 
 sim:

@@ -8,7 +8,10 @@ the batch simulator in simulated time, `groundstation fly` in real time. Per cal
    with the attitude and height at the frame's grab time;
 3. the state estimate the position controller uses: mocap, or the odometry (`state="vo"`,
    the paper's simulation setting), extrapolated from the frame's grab time to now;
-4. FLYING and a frame: mission controller -> v_g (body) -> Navigator -> v (body);
+4. FLYING and a frame: mission controller -> v_g (body) -> Navigator -> v (body); with
+   `navigation.planner: texture` the texture map learns the frame (step 2's projection) and
+   the planner's sub-goal is the point v_g aims at (groundstation/planner.py); `off` is the
+   paper's method, computed exactly as without a planner;
 5. supervisor (watchdogs, operator requests, stall) overrides: TAKEOFF/HOLD/LANDING send zero
    horizontal velocity at their height, LANDED/ABORTED send nothing (`command is None`);
 6. a LoopRecord to every observer (never blocking), returned to the caller.
@@ -31,19 +34,22 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 from typing import Iterable, Sequence
 
 import numpy as np
 
 from groundstation.camera_model import CameraModel
 from groundstation.interfaces import Frame, Pose, VelocityCommand
-from groundstation.mission import ControllerParams, Mission, MissionProgress
+from groundstation.mission import ControllerParams, Mission, MissionProgress, goal_velocity_world
 from groundstation.navigator import Navigator
 from groundstation.odometry import PlanarOdometry
+from groundstation.planner import OFF, Planner, PlannerParams
 from groundstation.records import LoopRecord, StepObserver
 from groundstation.rotations import quat_from_yaw
 from groundstation.supervisor import (FLYING, HOLD, LANDED, ABORTED, TAKEOFF, OPERATOR, Supervisor,
                                       SupervisorInputs, SupervisorParams)
+from groundstation.texture_map import TextureMap, TextureMapParams, map_extent
 from groundstation.timebuffer import PoseBuffer
 from groundstation.vision import FeatureTracker
 
@@ -66,7 +72,8 @@ class ClosedLoop:
     def __init__(self, camera: CameraModel, mission: Mission, tracker: FeatureTracker, navigator: Navigator,
                  odometry: PlanarOdometry, supervisor: Supervisor, controller: ControllerParams, *,
                  state: str = "mocap", observers: Iterable[StepObserver] = (),
-                 initial_xy_m: np.ndarray | None = None):
+                 initial_xy_m: np.ndarray | None = None,
+                 planner: tuple[TextureMapParams, PlannerParams] | None = None):
         if state not in STATE_SOURCES:
             raise ValueError(f"state: expected mocap or vo, got {state!r}")
         self.camera = camera
@@ -85,6 +92,12 @@ class ClosedLoop:
         self._frames = 0
         self._last_frame_arrival: float | None = None
         self._cmd_body = np.zeros(2)
+        # The planner above the field (None: the paper's method). Its map is built at the first
+        # frame with a position, when the extent (start and waypoints) is known.
+        self._planner_params = planner
+        self.texture_map: TextureMap | None = None
+        self.planner: Planner | None = None
+        self._plan = None
 
     @staticmethod
     def from_config(cfg: dict, camera: CameraModel, mission: Mission, *, state: str = "mocap",
@@ -92,10 +105,13 @@ class ClosedLoop:
                     start_state: str = TAKEOFF, geofence_m=None) -> "ClosedLoop":
         sup = Supervisor(SupervisorParams.from_config(cfg), mission.altitude_m,
                          geofence_m if geofence_m is not None else mission.geofence_m, start_state)
+        planner = None
+        if cfg["navigation"]["planner"] != OFF:
+            planner = (TextureMapParams.from_config(cfg), PlannerParams.from_config(cfg))
         return ClosedLoop(camera, mission, FeatureTracker.from_config(cfg, camera),
                           Navigator.from_config(cfg, camera), PlanarOdometry.from_config(cfg, camera, seed),
                           sup, ControllerParams.from_config(cfg), state=state, observers=observers,
-                          initial_xy_m=initial_xy_m)
+                          initial_xy_m=initial_xy_m, planner=planner)
 
     # ---- operator --------------------------------------------------------------------------
     def request(self, cmd: str) -> None:
@@ -142,6 +158,26 @@ class ClosedLoop:
         elif self._mocap.latest is not None:
             self.odometry.reset(self._mocap.latest.position_m[:2], self._mocap.latest.t_s)
 
+    def _learn_floor(self, frame_t_s: float, fe, R: np.ndarray, h: float, odo) -> float:
+        """The texture map learns this frame: the position at its grab time (mocap, or the
+        odometry's) with the attitude and height the odometry used. Returns the time [ms]."""
+        w0 = time.perf_counter()
+        if self.state_source == "mocap":
+            m = self._mocap.at(frame_t_s) or self._mocap.latest
+            xy = None if m is None else np.asarray(m.position_m[:2], float)
+        else:
+            xy = odo.position_xy_m if odo is not None and self.odometry.initialised else None
+        if xy is None or not np.all(np.isfinite(xy)):
+            return math.nan
+        if self.texture_map is None:
+            map_params, plan_params = self._planner_params
+            fence = self.supervisor.geofence_m
+            self.texture_map = TextureMap(map_params, map_extent(xy, self.mission.waypoints_xy_m,
+                                                                 map_params.margin_m, fence))
+            self.planner = Planner(plan_params, self.texture_map)
+        self.texture_map.update(self.camera, xy, R, h, fe.inliers_px, fe.outliers_px)
+        return (time.perf_counter() - w0) * 1e3
+
     def _notify(self, rec: LoopRecord) -> tuple[str, ...]:
         failed = []
         for obs in list(self.observers):
@@ -164,21 +200,35 @@ class ClosedLoop:
         for p in _as_list(vehicle):
             self._vehicle.add(p)
         self._maybe_init_odometry(t_s)
-        fe = odo = nav = None
+        fe = odo = nav = plan = None
+        map_ms = math.nan
         if frame is not None:
             self._last_frame_arrival = t_s
             fe = self.tracker.process(frame.image, frame.t_s)
             R, h = self._attitude_at(frame.t_s)
             odo = self.odometry.update(frame.t_s, fe.inliers_px, fe.prev_inliers_px, R, h)
+            if self._planner_params is not None:
+                map_ms = self._learn_floor(frame.t_s, fe, R, h, odo)
         xy, yaw, alt, age = self._estimate(t_s)
 
         events: list[str] = []
         if self.supervisor.state == FLYING and xy is not None:
             events += self.progress.update(xy)
         if self.supervisor.state == FLYING and fe is not None and xy is not None:
-            v_goal = self.progress.goal_velocity_body(xy, yaw, self.controller)
-            nav = self.navigator.step(fe.inliers_px, v_goal, frame.t_s)
+            aim = lam = None
+            if self.planner is not None and not self.progress.complete:
+                wp = self.progress.active_waypoint_xy_m
+                asked = float(np.hypot(*goal_velocity_world(xy, wp, self.mission.speed_mps, self.controller)))
+                plan, plan_events = self.planner.step(frame.t_s, xy, wp, self.progress.index, asked)
+                events += plan_events
+                aim, lam = plan.aim_xy_m, plan.lam
+            v_goal = self.progress.goal_velocity_body(xy, yaw, self.controller, aim_xy_m=aim)
+            nav = self.navigator.step(fe.inliers_px, v_goal, frame.t_s, lam=lam)
             self._cmd_body = nav.v_cmd_body_mps.copy()
+        if self.planner is not None and fe is not None:
+            plan = plan or self.planner.idle_record()
+            plan = replace(plan, map_ms=map_ms)
+            self._plan = plan
         frame_age = math.inf if self._last_frame_arrival is None else t_s - self._last_frame_arrival
         health = dict(health or {})
         dec = self.supervisor.update(SupervisorInputs(
@@ -186,6 +236,8 @@ class ClosedLoop:
             nav_status=nav.status if nav is not None else None, mission_complete=self.progress.complete,
             battery_v=health.get("battery_v")))
         events += dec.events
+        if dec.replan and self.planner is not None and xy is not None:
+            self.planner.stalled(xy, self._plan.aim_xy_m if self._plan is not None else None)
         if OPERATOR + "NEXT" in dec.events:
             events += self.progress.skip()
 
@@ -210,7 +262,7 @@ class ClosedLoop:
             supervisor_state=dec.state, events=tuple(events),
             tracked=bool(odo.tracked) if odo is not None else False, health=health,
             step_ms=(time.perf_counter() - w0) * 1e3, cmd_body_mps=self._cmd_body.copy(),
-            command=command, odometry=odo, stalled=dec.stalled, t_step_s=t_s)
+            command=command, odometry=odo, stalled=dec.stalled, t_step_s=t_s, plan=plan)
         # Observers see every processed frame, and frame-less steps only when something happened.
         if fe is not None or events:
             failed = self._notify(rec)

@@ -104,15 +104,23 @@ class ControllerParams:
         return ControllerParams(**cfg["controller"])
 
 
-def goal_velocity_world(position_xy_m, waypoint_xy_m, speed_mps: float, params: ControllerParams) -> np.ndarray:
+def goal_velocity_world(position_xy_m, waypoint_xy_m, speed_mps: float, params: ControllerParams,
+                        aim_xy_m=None) -> np.ndarray:
     """v_g in {W} (2,) [m/s]: toward the waypoint at `speed_mps`, scaled by d / slow_radius
-    inside the slow-down radius (never below min_speed_mps), zero exactly at the waypoint."""
+    inside the slow-down radius (never below min_speed_mps), zero exactly at the waypoint.
+    With `aim_xy_m` (a planner's sub-goal) v_g points at it instead, its speed still set by
+    the distance to the waypoint."""
     d_vec = np.asarray(waypoint_xy_m, np.float64) - np.asarray(position_xy_m, np.float64)
     d = float(np.hypot(d_vec[0], d_vec[1]))
     if d < 1e-9:
         return np.zeros(2)
     scale = min(1.0, d / params.slow_radius_m) if params.slow_radius_m > 0 else 1.0
     speed = max(speed_mps * scale, min(params.min_speed_mps, speed_mps))
+    if aim_xy_m is not None:
+        a_vec = np.asarray(aim_xy_m, np.float64) - np.asarray(position_xy_m, np.float64)
+        a = float(np.hypot(a_vec[0], a_vec[1]))
+        if a >= 1e-9:
+            return a_vec / a * speed
     return d_vec / d * speed
 
 
@@ -156,11 +164,13 @@ class MissionProgress:
             return ()
         return (ARRIVED,) + self._advance()
 
-    def goal_velocity_body(self, position_xy_m, yaw_rad: float, params: ControllerParams) -> np.ndarray:
-        """v_g in {B} (2,) [m/s] toward the active waypoint; zero once the mission is complete."""
+    def goal_velocity_body(self, position_xy_m, yaw_rad: float, params: ControllerParams,
+                           aim_xy_m=None) -> np.ndarray:
+        """v_g in {B} (2,) [m/s] toward the active waypoint (or a planner's sub-goal
+        `aim_xy_m` on the way to it); zero once the mission is complete."""
         if self.complete:
             return np.zeros(2)
-        v_w = goal_velocity_world(position_xy_m, self.active_waypoint_xy_m, self.mission.speed_mps, params)
+        v_w = goal_velocity_world(position_xy_m, self.active_waypoint_xy_m, self.mission.speed_mps, params, aim_xy_m)
         return world_to_body_xy(v_w, yaw_rad)
 
 

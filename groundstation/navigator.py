@@ -94,7 +94,9 @@ class Navigator:
             return autotune_lambda(n_f, p.t_min, p.t_max, p.lam_min, p.lam_max)
         return p.lam
 
-    def step(self, inliers_px, v_goal_body_mps, t_s: float) -> StepRecord:
+    def step(self, inliers_px, v_goal_body_mps, t_s: float, lam: float | None = None) -> StepRecord:
+        """Steps 1-8 for one frame. `lam`: a goal weight for this step instead of the
+        configured or auto-tuned one (the planner's blind crossing flies with 1: passive)."""
         t0 = time.perf_counter()
         p = self.params
         pts = np.asarray(inliers_px, np.float64).reshape(-1, 2)
@@ -104,7 +106,7 @@ class Navigator:
         c = self._center_px
         f, q = apf.feature_force(pts, g_img, c, p.theta_cs_hat_rad, p.r_px, p.s_px)      # steps 2-3
         v_f = apf.unit(f)                                                                 # step 4
-        lam = self.lam_for(len(pts))
+        lam = self.lam_for(len(pts)) if lam is None else float(lam)
         if not g_img.any():
             self._filter.reset()
             zero = np.zeros(2)

@@ -12,6 +12,7 @@ import numpy as np
 from groundstation.interfaces import Pose, VelocityCommand
 from groundstation.navigator import StepRecord
 from groundstation.odometry import OdometryResult
+from groundstation.planner import PlanRecord
 from groundstation.vision import FrontendResult
 
 
@@ -39,6 +40,8 @@ class LoopRecord:
     odometry: OdometryResult | None = None  # visual odometry this frame (None without a frame)
     stalled: bool = False                  # the supervisor sees a local-minimum stall now
     t_step_s: float = float("nan")         # loop clock at this step [s] (t_s is the frame's grab time)
+    # appended by issue 11 (texture map and planner)
+    plan: PlanRecord | None = None         # route, aim, blind crossing, texture map (None: planner off)
 
 
 class StepObserver(Protocol):

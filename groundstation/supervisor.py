@@ -13,7 +13,9 @@ States:
     any     -> ABORTED           kill: motors off at once
 STALLED is an event, not a state: navigator status OPPOSED with the vehicle barely moving
 for stall_time_s (the paper's local minimum). `stall_action` says what follows: report only
-(the paper's behaviour), hold, or land. Escaping the minimum is beyond the paper.
+(the paper's behaviour), replan (the decision's `replan` flag: the loop's planner marks the
+stalled region and searches again, groundstation/planner.py; without a planner it is report),
+hold, or land. Escaping the minimum is beyond the paper.
 
 Operator requests (`request(cmd)`, any thread): abort | hold | resume | next | kill.
 """
@@ -30,6 +32,7 @@ from groundstation.navigator import OPPOSED
 TAKEOFF, FLYING, HOLD, LANDING, LANDED, ABORTED = "TAKEOFF", "FLYING", "HOLD", "LANDING", "LANDED", "ABORTED"
 AIRBORNE = {TAKEOFF, FLYING, HOLD}
 COMMANDS = {"abort", "hold", "resume", "next", "kill"}
+STALL_ACTIONS = {"replan", "report", "hold", "land"}
 
 # Events
 TAKEOFF_DONE = "TAKEOFF_DONE"
@@ -59,7 +62,7 @@ class SupervisorParams:
     stall_time_s: float = 5.0          # ours
     stall_radius_m: float = 0.2        # ours: moved less than this over stall_time_s
     stall_opposed_frac: float = 0.3    # ours: share of OPPOSED navigator steps in that window
-    stall_action: str = "report"       # ours: report | hold | land
+    stall_action: str = "replan"       # ours: replan | report | hold | land
     land_grace_s: float = 2.0          # ours: the landing ends this long after its ramp, touchdown seen or not
 
     @staticmethod
@@ -87,6 +90,7 @@ class SupervisorDecision:
     z_target_m: float                        # height setpoint to send
     motors_off: bool                         # stop sending hover setpoints: stop / cut
     stalled: bool = False                    # currently in a detected stall
+    replan: bool = False                     # a new stall with stall_action replan: the planner acts
 
 
 @dataclass
@@ -97,8 +101,8 @@ class _Window:
 class Supervisor:
     def __init__(self, params: SupervisorParams, altitude_m: float,
                  geofence_m: tuple[float, float, float, float] | None = None, start_state: str = TAKEOFF):
-        if params.stall_action not in {"report", "hold", "land"}:
-            raise ValueError(f"stall_action: expected report, hold or land, got {params.stall_action!r}")
+        if params.stall_action not in STALL_ACTIONS:
+            raise ValueError(f"stall_action: expected replan, report, hold or land, got {params.stall_action!r}")
         self.params = params
         self.altitude_m = float(altitude_m)
         self.geofence_m = geofence_m
@@ -236,8 +240,10 @@ class Supervisor:
                 ev.append(HOLD_TIMEOUT)
                 self._land(t, inp.altitude_m, "hold timeout")
 
+        replan = False
         if self.state == FLYING and self._stall_check(inp):
             ev.append(STALLED)
+            replan = p.stall_action == "replan"
             if p.stall_action == "hold":
                 self._hold_by_operator = True   # a person decides what next
                 self._enter(HOLD, t)
@@ -258,4 +264,4 @@ class Supervisor:
         if motors_off:
             z_target = 0.0
         return SupervisorDecision(self.state, tuple(ev), z_target, motors_off,
-                                  self._stalled and self.state == FLYING)
+                                  self._stalled and self.state == FLYING, replan)
