@@ -5,8 +5,13 @@
     | v_g, v_f, v, θ̂_cs |  (Fig. 5c)        |  inliers     |
     +-------------------+-------------------+  latency     |
     | charge map        | 3D arena: floor,  |  health      |
-    |  (Fig. 5b)        | path, waypoints   |  log         |
+    |  (Fig. 5b)        | path, waypoints,  |  log         |
+    |                   | texture map, plan |              |
+    |                   | [tab: planner]    |              |
     +-------------------+-------------------+--------------+
+
+The arena shows the planner's texture map (see-through cells) and route over the floor
+picture; its second tab, "planner", shows them alone from above (issue 11).
 
 Declared once beside the set-up (`ui/observer.py`) and sent with the recording; the entity
 paths it shows come from `ui/entities.py`.
@@ -48,6 +53,12 @@ def default_blueprint(arena_lo_xy_m=None, arena_hi_xy_m=None):
                   f"- {E.OVERLAY}/**", f"- {E.VELOCITY}/**", f"- {E.OUTLIERS}/**"],
         eye_controls=(arena_eye(arena_lo_xy_m, arena_hi_xy_m)
                       if arena_lo_xy_m is not None and arena_hi_xy_m is not None else None))
+    planner_view = rrb.Spatial3DView(
+        name="planner: texture map (green textured, red plain, magenta stalled), route, aim", origin=E.WORLD,
+        contents=[f"+ {E.TEXTURE_MAP}", f"+ {E.PLAN}/**", f"+ {E.WAYPOINTS}", f"+ {E.TRAJECTORY}",
+                  f"+ {E.DRONE}", f"+ {E.DRONE_BODY}"],
+        eye_controls=(arena_eye(arena_lo_xy_m, arena_hi_xy_m)
+                      if arena_lo_xy_m is not None and arena_hi_xy_m is not None else None))
     m = E.METRICS
     series = rrb.Vertical(
         rrb.TimeSeriesView(name="λ and tracked", origin=m, contents=[f"+ {m}/lambda", f"+ {m}/tracked"]),
@@ -58,7 +69,8 @@ def default_blueprint(arena_lo_xy_m=None, arena_hi_xy_m=None):
                                      f"+ {m}/frame_hz", f"+ {m}/viz_dropped"]),
         rrb.TextLogView(name="events", origin=E.LOG),
         row_shares=[1, 1, 1, 1, 1.2])
-    grid = rrb.Vertical(rrb.Horizontal(camera_view, field_view), rrb.Horizontal(charge_view, arena_view))
+    grid = rrb.Vertical(rrb.Horizontal(camera_view, field_view),
+                        rrb.Horizontal(charge_view, rrb.Tabs(arena_view, planner_view, active_tab=0)))
     return rrb.Blueprint(
         rrb.Horizontal(grid, series, column_shares=[3.2, 1.0]),
         rrb.BlueprintPanel(state="collapsed"),

@@ -14,6 +14,8 @@ in names (`_px` image pixels, `_m` world metres, `_img` image frame). Nothing he
 | F_j direction              | field_arrows                     | Fig. 5c, apf.field_map   |
 | r, r + s                   | circle_strip                     | Sec. IV (r, s)           |
 | θ̂_cs neutral segment       | segment_strip                    | Sec. IV (θ_cs)           |
+| texture map cells          | texture_map_mesh                 | beyond the paper (issue 11) |
+| planner route and aim      | plan_geometry                    | beyond the paper (issue 11) |
 """
 from __future__ import annotations
 
@@ -36,6 +38,11 @@ CIRCLE_RGBA = ((255, 255, 255, 160), (255, 255, 255, 110))   # r, r + s
 SEGMENT_RGBA = (120, 180, 255, 200)
 BODY_RGB = (230, 230, 230)
 ARENA_OUTLINE_RGB = (180, 180, 180)
+
+# texture map cells (RGBA: see-through over the floor picture), the route, its aim
+MAP_TEXTURED_RGBA, MAP_PLAIN_RGBA, MAP_MARKED_RGBA = (60, 220, 90, 110), (235, 60, 50, 120), (230, 60, 230, 170)
+ROUTE_RGB, ROUTE_BLIND_RGB, AIM_RGB = (80, 200, 255), (255, 150, 0), (255, 230, 0)
+MAP_Z_M, ROUTE_Z_M = 0.01, 0.03     # drawn just above the floor (z = 0), the route above the cells
 
 ZONE_NONE, ZONE_GOAL, ZONE_FEATURE = 0, 1, 2
 ZONE_COLORS = {ZONE_GOAL: (40, 200, 80, 255), ZONE_FEATURE: (240, 120, 30, 255)}
@@ -226,3 +233,46 @@ def trajectory_strips(flown: Track, estimated: Track) -> tuple[list, list, list]
         colors.append(ESTIMATE_RGB)
         radii.append(0.008)
     return strips, colors, radii
+
+
+# ---- the planner (world frame {W}, metres) -----------------------------------------------------
+def _quads(lo_xy: np.ndarray, size_m: float, z_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (4K, 3) and triangles (2K, 3) of K axis-aligned squares with lower-left corners
+    `lo_xy` (K, 2), counter-clockwise seen from above."""
+    k = len(lo_xy)
+    corners = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]) * size_m
+    xy = (lo_xy[:, None, :] + corners[None, :, :]).reshape(-1, 2)
+    verts = np.column_stack([xy, np.full(len(xy), z_m)])
+    base = (np.arange(k, dtype=np.uint32) * 4)[:, None]
+    tris = np.concatenate([base + np.array([0, 1, 2], np.uint32), base + np.array([0, 2, 3], np.uint32)], axis=1)
+    return verts, tris.reshape(-1, 3)
+
+
+def texture_map_mesh(classes: np.ndarray, origin_xy_m, resolution_m: float, marked_xy_m=None):
+    """(vertices (V, 3), triangles (T, 3), RGBA colours (V, 4) uint8) of the texture map: one
+    see-through square per seen cell (textured green, plain red; unseen cells are not drawn),
+    and the stall-marked cells (magenta) just above them. Empty arrays when nothing is seen."""
+    from groundstation.texture_map import PLAIN, TEXTURED
+    cls = np.asarray(classes)
+    o = np.asarray(origin_xy_m, float).reshape(2)
+    ii, jj = np.nonzero((cls == TEXTURED) | (cls == PLAIN))
+    lo = o + np.column_stack([jj, ii]) * resolution_m
+    rgba = np.where((cls[ii, jj] == TEXTURED)[:, None], MAP_TEXTURED_RGBA, MAP_PLAIN_RGBA).astype(np.uint8)
+    verts, tris = _quads(lo, resolution_m, MAP_Z_M)
+    colors = np.repeat(rgba, 4, axis=0)
+    m = np.zeros((0, 2)) if marked_xy_m is None else np.asarray(marked_xy_m, float).reshape(-1, 2)
+    if len(m):
+        mv, mt = _quads(m - resolution_m / 2, resolution_m, MAP_Z_M + 0.002)
+        tris = np.vstack([tris, mt + len(verts)])
+        verts = np.vstack([verts, mv])
+        colors = np.vstack([colors, np.tile(np.array(MAP_MARKED_RGBA, np.uint8), (len(mv), 1))])
+    return verts, tris.astype(np.uint32), colors
+
+
+def plan_geometry(route_xy_m, aim_xy_m, blind: bool):
+    """(route strip (K, 3), its colour, aim point (1, 3) or (0, 3)) of the planner's route from
+    the vehicle to the waypoint; orange while it crosses plain floor blind."""
+    r = np.asarray(route_xy_m, float).reshape(-1, 2)
+    strip = np.column_stack([r, np.full(len(r), ROUTE_Z_M)])
+    aim = np.zeros((0, 3)) if aim_xy_m is None else np.array([[float(aim_xy_m[0]), float(aim_xy_m[1]), ROUTE_Z_M]])
+    return strip, (ROUTE_BLIND_RGB if blind else ROUTE_RGB), aim

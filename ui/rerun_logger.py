@@ -13,6 +13,8 @@ thread that runs this off the control loop is `ui/observer.py`. Nothing here own
 | zones                     | zones: goal-friendly (F.v_g > 0) / feature-friendly | apf.field_map |
 | v̂_g, v_f, v at p_c        | velocity/goal, velocity/feature, velocity/cmd     | nav           |
 | θ̂_cs segment, r, r+s      | overlay/segment, overlay/circles                  | cfg apf       |
+| texture map (issue 11)    | /world/texture_map: seen cells, stall marks       | rec.plan.map  |
+| route, aim (issue 11)     | /world/plan/route, /world/plan/aim                | rec.plan      |
 
 Arrow lengths on the image are `arrow_scale_px` per unit: v̂_g is a unit vector, the feature
 arrow is the low-passed feature action that enters the blend, the command arrow is v (|v| <= 1).
@@ -51,6 +53,7 @@ class VizParams:
     opposed_quiet_s: float = 2.0
     image_plane_m: float = 0.3
     floor_max_px: int = 1024
+    texture_map_period_s: float = 0.5
     queue_size: int = 16
     close_timeout_s: float = 5.0
     worker_nice: int = 5
@@ -68,7 +71,7 @@ class VizParams:
             trajectory_min_step_m=v["trajectory_min_step_m"],
             trajectory_max_points=v["trajectory_max_points"], trajectory_period_s=v["trajectory_period_s"],
             charge_redraw_rad=math.radians(v["charge_redraw_deg"]), opposed_quiet_s=v["opposed_quiet_s"],
-            image_plane_m=v["image_plane_m"],
+            image_plane_m=v["image_plane_m"], texture_map_period_s=v["texture_map_period_s"],
             floor_max_px=v["floor_max_px"], queue_size=v["queue_size"], worker_nice=v["worker_nice"],
             close_timeout_s=v["close_timeout_s"], theta_cs_hat_rad=math.radians(a["theta_cs_hat_deg"]),
             r_px=a["r_px"], s_px=a["s_px"])
@@ -119,6 +122,7 @@ def log_scene(r, p: VizParams, cam: CameraModel, field_grid_px: np.ndarray, floo
                              (E.VEL_CMD, O.CMD_RGB, "v")):
         r.log(path, rr.Arrows2D.from_fields(origins=[center], colors=[rgb], radii=2.5, labels=[label]), static=True)
     r.log(E.CMD_VEL, rr.Arrows3D.from_fields(colors=[O.CMD_RGB], radii=0.01), static=True)
+    r.log(E.PLAN_AIM, rr.Points3D.from_fields(colors=[O.AIM_RGB], radii=0.06, labels=["aim"]), static=True)
     # The body: axes (x red forward, y green left, z blue up) and a Crazyflie-sized box.
     r.log(E.DRONE, rr.TransformAxes3D(0.25), static=True)
     r.log(E.DRONE_BODY, rr.Boxes3D(half_sizes=[[0.05, 0.05, 0.015]], colors=[O.BODY_RGB], fill_mode="solid"),
@@ -172,6 +176,11 @@ class RerunLogger:
         self._last_status = None
         self._opposed_logged_t = -math.inf
         self._last_tracked = None
+        self._map_key = None                 # (version, marks) of the texture map logged last
+        self._map_pending = None             # a newer map held back by texture_map_period_s
+        self._map_logged_t = -math.inf
+        self._plan_logged_t = -math.inf
+        self._plan_blind = None
         self.dropped = 0          # set by the observer, logged as metrics/viz_dropped
         self._dropped_logged = -1
         self.last_log_ms = float("nan")
@@ -193,6 +202,7 @@ class RerunLogger:
         if rec.image is not None or rec.frontend is not None:
             self._log_camera(rec)
         self._log_pose(rec)
+        self._log_plan(rec)
         self._log_waypoints(rec)
         self._log_metrics(rec)
         self._log_text(rec)
@@ -267,6 +277,36 @@ class RerunLogger:
         self.rec.log(E.TRAJECTORY, rr.LineStrips3D(strips, colors=colors, radii=radii))
         self._track_dirty = False
 
+    def _log_plan(self, rec: LoopRecord) -> None:
+        """The texture map when its classes or marks changed (at most every texture_map_period_s,
+        the last one at finish), the route and aim at the trajectory's pace (at once when a
+        blind crossing starts or ends)."""
+        plan = rec.plan
+        if plan is None:
+            return
+        if plan.map is not None:
+            key = (plan.map.version, len(plan.marked_xy_m))
+            if key != self._map_key:
+                self._map_pending = (key, plan.map, plan.marked_xy_m)
+        if self._map_pending is not None and rec.t_s - self._map_logged_t >= self.p.texture_map_period_s:
+            self._log_texture_map()
+            self._map_logged_t = rec.t_s
+        if plan.blind != self._plan_blind or rec.t_s - self._plan_logged_t >= self.p.trajectory_period_s:
+            strip, rgb, aim = O.plan_geometry(plan.route_xy_m, plan.aim_xy_m, plan.blind)
+            label = f"blind crossing {plan.blind_length_m:.1f} m" if plan.blind else "route"
+            self.rec.log(E.PLAN_ROUTE, rr.LineStrips3D([strip] if len(strip) >= 2 else [], colors=[rgb],
+                                                      radii=0.025, labels=[label]))
+            self.rec.log(E.PLAN_AIM, rr.Points3D.from_fields(positions=aim))
+            self._plan_logged_t, self._plan_blind = rec.t_s, plan.blind
+
+    def _log_texture_map(self) -> None:
+        key, snap, marked = self._map_pending
+        verts, tris, colors = O.texture_map_mesh(snap.classes, snap.origin_xy_m, snap.resolution_m, marked)
+        if len(verts):
+            self.rec.log(E.TEXTURE_MAP, rr.Mesh3D(vertex_positions=verts, triangle_indices=tris,
+                                                 vertex_colors=O.pack_rgba(colors)))
+        self._map_key, self._map_pending = key, None
+
     def _log_waypoints(self, rec: LoopRecord) -> None:
         wp = self._waypoints
         if rec.waypoints_xy_m is not None and len(rec.waypoints_xy_m):
@@ -305,6 +345,9 @@ class RerunLogger:
             stages.update({("frontend" if k == "total" else k): v for k, v in fe.times_ms.items()})
         if nav is not None:
             stages.update(nav.times_ms)
+        if rec.plan is not None:
+            stages["texture_map"] = rec.plan.map_ms
+            stages["planner"] = rec.plan.step_ms
         stages["step"] = rec.step_ms
         stages["viz"] = self.last_log_ms
         for stage, ms in stages.items():
@@ -339,6 +382,8 @@ class RerunLogger:
         """Log what was held back (the last trajectory points) before the stream closes."""
         if self._track_dirty:
             self._log_trajectory()
+        if self._map_pending is not None:
+            self._log_texture_map()
 
     def log_message(self, text: str, level: str = "INFO") -> None:
         self.rec.log(E.LOG, rr.TextLog(text, level=level))
