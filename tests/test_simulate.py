@@ -49,7 +49,8 @@ def read_rows(path):
 @pytest.fixture(scope="module")
 def gap_runs():
     cfg_p = load_config()
-    cfg_p["apf"]["lam"] = 1.0                       # passive: the goal velocity alone
+    cfg_p["apf"]["lam"] = 1.0                       # passive: the goal velocity alone...
+    cfg_p["navigation"]["planner"] = "off"          # ...straight to the goal (no planner's detour)
     passive_obs = Recorder()
     passive, _, _ = run_one(Scenario(cfg_p, WORLD, MISSION, "mocap"), 0, (passive_obs,))
     active, _, _ = run_one(Scenario(load_config(), WORLD, MISSION, "mocap"), 0)

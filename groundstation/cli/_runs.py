@@ -90,6 +90,8 @@ def run_one(sc: Scenario, seed: int, observers=()):
         result = run_simulation(loop, vehicle, camera, mocap, settings, (x, y), truth=truth)
     finally:
         loop.close()
+    # the planner's texture map goes with the run's outputs (write_outputs: texture_map.npz)
+    result.texture_map = loop.texture_map.arrays() if loop.texture_map is not None else None
     return result, world, mission
 
 
@@ -137,7 +139,8 @@ def jsonable(x):
 
 def write_outputs(out: Path, results, world, mission, cfg: dict, title: str) -> dict:
     """OUT/summary.json (one run's summary, or `aggregate` over trials), trajectory.csv,
-    config.yaml and report.png; returns the summary."""
+    config.yaml, report.png and, with the planner on, texture_map.npz (the first trial's map:
+    classes, counts, origin, resolution); returns the summary."""
     from groundstation.simulate import aggregate
     from ui.report import write_report
 
@@ -155,6 +158,9 @@ def write_outputs(out: Path, results, world, mission, cfg: dict, title: str) -> 
                 wr.writerow({"trial": i, "seed": r.summary["seed"],
                              **{k: (f"{v:.4f}" if isinstance(v, float) else v) for k, v in row.items()}})
     (out / "config.yaml").write_text(dump_config(cfg))
+    tmap = getattr(results[0], "texture_map", None)
+    if tmap is not None:
+        np.savez_compressed(out / "texture_map.npz", **tmap)
     m = summary.get("mean", summary)
     lines = [title,
              f"reached {sum(s['reached_goal'] for s in summaries)}/{len(summaries)}   "

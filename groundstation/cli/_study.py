@@ -11,6 +11,9 @@ Experiments (worlds and missions from configs/; seeds 0..N-1):
   E3  lambda 0.3 / 0.4 / 0.5 / 0.6 / auto-tuned path lengths on the feature-poor straight line
   E4  the two local-minimum worlds (bifurcation, dead end): outcome
   E5  frontend.selection global (paper) vs grid (ours) on E1's and E2's worlds
+  E6  beyond the paper: the six scenarios with the planner on (navigation.planner: texture)
+E1-E5 run with the planner off (the paper's method, exactly as before the planner existed);
+`--study planner` (cli/_study_planner.py) compares off and on on every world.
 """
 from __future__ import annotations
 
@@ -45,6 +48,7 @@ class Cell:
     autotune: bool = False
     selection: str | None = None
     trials: int = 3
+    planner: str = "off"         # navigation.planner: off (the paper's method) | texture
     results: list = field(default_factory=list)
 
 
@@ -68,7 +72,13 @@ def plan(n: int) -> list[Cell]:
         Cell("e4_dead_end", "paper_dead_end", "active (lambda 0.4)"),
         Cell("e5_plain_strip_global", "paper_plain_strip", "active, selection global", "vo", selection="global", trials=few),
         Cell("e5_textured_global", "paper_textured", "active, selection global", selection="global", trials=few),
-    ]
+    ] + [Cell(f"e6_{w}_planner", f"paper_{w}", "active + planner", state, planner="texture")
+         for w, state in PLANNER_WORLDS]
+
+
+# E6: the six scenarios with the planner on, each in the state the paper's experiment flew it
+PLANNER_WORLDS = (("plain_strip", "vo"), ("gap", "vo"), ("corridor", "vo"), ("textured", "mocap"),
+                  ("bifurcation", "mocap"), ("dead_end", "mocap"))
 
 
 def cell_config(base: dict, c: Cell) -> dict:
@@ -76,7 +86,17 @@ def cell_config(base: dict, c: Cell) -> dict:
                      autotune=c.autotune)
     if c.selection:
         cfg["frontend"]["selection"] = c.selection
+    cfg["navigation"]["planner"] = c.planner
     return cfg
+
+
+def blind_distance_m(rows: list[dict]) -> float:
+    """True distance [m] flown while the visual odometry was lost (FLYING frames only)."""
+    d = 0.0
+    for a, b in zip(rows, rows[1:]):
+        if b["vo_status"] == "LOST" and b["state"] == "FLYING":
+            d += math.hypot(b["x_true_m"] - a["x_true_m"], b["y_true_m"] - a["y_true_m"])
+    return d
 
 
 # ---- formatting ---------------------------------------------------------------------------
@@ -169,17 +189,24 @@ def table(cells: dict[str, Cell]) -> str:
                          f"{_outcome(cc)}; path {_ms(_s(cc, 'path_length_m'), unit=' m')}; "
                          f"tracked {_pct(_s(cc, 'tracked_fraction'))}; final distance "
                          f"{_ms(_s(cc, 'final_goal_distance_m'), unit=' m')}", "–"))
+    for i, (w, state) in enumerate(PLANNER_WORLDS):
+        cc = c.get(f"e6_{w}_planner")
+        if cc is None:
+            continue
+        blind = [blind_distance_m(r.rows) for r in cc.results]
+        rows.append(("Beyond the paper: planner on" if i == 0 else "", f"{w.replace('_', ' ')}, state {state}",
+                     cc.label, len(cc.results),
+                     f"{_outcome(cc)}; path {_ms(_s(cc, 'path_length_m'), unit=' m')}; tracked "
+                     f"{_pct(_s(cc, 'tracked_fraction'))}; blind {_ms(blind, unit=' m')}", "–"))
     out = ["| Measure | World, state | Method | Trials | Ours (mean ± std) | Paper (Sec. V-A) |",
            "|---|---|---|---|---|---|"]
     out += [f"| {m} | {w} | {meth} | {n} | {ours} | {paper} |" for m, w, meth, n, ours, paper in rows]
     return "\n".join(out)
 
 
-def run_study(args) -> int:
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    base = load_config(args.config)
-    cells = plan(max(1, args.study_trials))
+def run_cells(cells: list[Cell], base: dict, args) -> tuple[int, float]:
+    """Every trial of every cell in worker processes (results appended to each cell in seed
+    order); returns (processes, wall time [s]). Also used by the planner study."""
     jobs = []
     for c in cells:
         world = str(CONFIGS / "worlds" / f"{c.world}.yaml")
@@ -200,13 +227,31 @@ def run_study(args) -> int:
             print(f"[{i + 1}/{len(jobs)}] {c.key} seed {s['seed']}: reached={s['reached_goal']} "
                   f"({s['end_reason']}) path {s['path_length_m']:.2f} m tracked {100 * s['tracked_fraction']:.1f} % "
                   f"final {s['final_goal_distance_m']:.2f} m", file=sys.stderr)
-    wall = time.perf_counter() - wall0
-    by_key = {c.key: c for c in cells}
+    return n_jobs, time.perf_counter() - wall0
+
+
+def write_cells(out: Path, cells: list[Cell], base: dict) -> None:
+    """One folder per cell: summary.json, trajectory.csv, report.png (texture_map.npz with the planner)."""
     for c in cells:
         world, mission = load_scenario(str(CONFIGS / "worlds" / f"{c.world}.yaml"),
                                        str(CONFIGS / "missions" / f"{c.world}.yaml"))
         write_outputs(out / c.key, c.results, world, mission, cell_config(base, c),
-                      f"{c.world}: {c.label}, state {c.state}, {c.trials} trial(s)")
+                      f"{c.world}: {c.label}, planner {c.planner}, state {c.state}, {c.trials} trial(s)")
+
+
+def run_study(args) -> int:
+    if args.study == "planner":
+        from groundstation.cli._study_planner import run_planner_study
+        return run_planner_study(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = load_config(args.config)
+    n = 15 if args.study_trials is None else max(1, args.study_trials)
+    cells = plan(n)
+    n_jobs, wall = run_cells(cells, base, args)
+    n_runs = sum(c.trials for c in cells)
+    by_key = {c.key: c for c in cells}
+    write_cells(out, cells, base)
     # Headline picture: passive and active on the feature-poor straight line together.
     world, mission = load_scenario(str(CONFIGS / "worlds" / "paper_plain_strip.yaml"),
                                    str(CONFIGS / "missions" / "paper_plain_strip.yaml"))
@@ -220,14 +265,14 @@ def run_study(args) -> int:
                   f"active tracked {_pct(_s(a, 'tracked_fraction'))}, final distance {_ms(_s(a, 'final_goal_distance_m'), unit=' m')}"])
     sim_total = sum(r.summary["sim_time_s"] for c in cells for r in c.results)
     cmd = "groundstation sim --study paper --out " + shlex.quote(str(args.out))
-    if args.study_trials != 15:
-        cmd += f" --study-trials {args.study_trials}"
+    if n != 15:
+        cmd += f" --study-trials {n}"
     if args.config:
         cmd += f" --config {shlex.quote(args.config)}"
     if args.seed:
         cmd += f" --seed {args.seed}"
     md = ["# Simulation study (paper Sec. V-A) on our worlds", "",
-          f"Produced by `{cmd}` ({len(jobs)} runs, {sim_total:.0f} s simulated in {wall:.0f} s on "
+          f"Produced by `{cmd}` ({n_runs} runs, {sim_total:.0f} s simulated in {wall:.0f} s on "
           f"{n_jobs} process(es)). Seeds {args.seed}..; per-experiment folders hold summary.json, "
           f"trajectory.csv and report.png.", "",
           table(by_key), "",
@@ -235,10 +280,14 @@ def run_study(args) -> int:
           "simulation setting); `state mocap` = on simulated motion capture. Tracked = the odometry's "
           "frames supported by ≥ odometry.min_inliers agreeing inliers. STALLED = the supervisor's "
           "local-minimum detector (v_f opposed to v_g, not moving for supervisor.stall_time_s); runs go on "
-          "to the timeout (30 s + 3 x the nominal time), so a stall the vehicle escapes shows as arrived.", ""]
+          "to the timeout (30 s + 3 x the nominal time), so a stall the vehicle escapes shows as arrived. "
+          "Every row but the last six flies the paper's method (navigation.planner: off); the last six add "
+          "the texture map and planner above the field (beyond the paper); blind = true distance flown "
+          "while the odometry was lost.", ""]
     (out / "study.md").write_text("\n".join(md))
     (out / "study.json").write_text(json.dumps(jsonable(
-        {c.key: {"world": c.world, "label": c.label, "state": c.state, "trials": [r.summary for r in c.results]}
+        {c.key: {"world": c.world, "label": c.label, "state": c.state, "planner": c.planner,
+                 "trials": [r.summary for r in c.results]}
          for c in cells}), indent=1) + "\n")
     (out / "config.yaml").write_text(dump_config(base))
     print("\n".join(md))

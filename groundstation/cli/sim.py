@@ -5,7 +5,9 @@ motion capture (drivers.sim), the one closed loop (groundstation.loop) and the v
 runs `groundstation.simulate.run_simulation` (through cli/_runs.py: scenarios, one run,
 trials, outputs), writes DIR/summary.json, DIR/trajectory.csv, DIR/report.png and
 DIR/config.yaml (the effective configuration), and prints the real-time factor.
-`--study paper` runs the paper's simulation study instead (see cli/_study.py).
+`--paper` flies the paper's configuration (cli/_modes.py `apply_paper`: global selection, no
+planner, λ 0.4, θ̂_cs 60 deg). `--study paper` runs the paper's simulation study instead, and
+`--study planner` the planner off-vs-on study (see cli/_study.py).
 """
 from __future__ import annotations
 
@@ -13,7 +15,7 @@ import os
 from pathlib import Path
 
 from groundstation.cli import UsageError
-from groundstation.cli._modes import add_mode_arguments, apply_mode, mode_name
+from groundstation.cli._modes import add_mode_arguments, add_paper_argument, apply_mode, apply_paper, mode_name
 from groundstation.cli._runs import Scenario, load_scenario, run_trials, write_outputs
 from groundstation.config import load_config
 
@@ -26,17 +28,20 @@ def add_arguments(p) -> None:
     p.add_argument("--mission", help="mission YAML (configs/missions/*.yaml)")
     p.add_argument("--out", required=True, help="output folder (created)")
     add_mode_arguments(p)
+    add_paper_argument(p)
     p.add_argument("--state", choices=("mocap", "vo"), default="mocap",
                    help="what the position controller uses: motion capture or the visual odometry estimate")
     p.add_argument("--trials", type=int, default=1, help="seeded trials (seeds S, S+1, ...)")
     p.add_argument("--seed", type=int, default=0, help="first seed")
     p.add_argument("--config", help="configuration YAML merged over configs/default.yaml")
-    p.add_argument("--study", choices=("paper",), help="run the paper's simulation study into --out")
+    p.add_argument("--study", choices=("paper", "planner"),
+                   help="run a study into --out: the paper's simulation study, or the planner off vs on")
     p.add_argument("--viewer", choices=("none", "serve", "connect", "spawn"), default=None,
                    help="live Rerun viewer for the first trial (default viz.viewer, else none)")
     p.add_argument("--rrd", help="also record the first trial to this .rrd file")
     p.add_argument("--jobs", type=int, default=1, help="trials run in parallel processes (default 1)")
-    p.add_argument("--study-trials", type=int, default=15, help="with --study: trials per passive/active cell")
+    p.add_argument("--study-trials", type=int, default=None,
+                   help="with --study: trials per cell (paper: 15 per passive/active cell; planner: 5)")
 
 
 def _observers(args, cfg, world, mission):
@@ -59,18 +64,22 @@ def run(args) -> int:
         from groundstation.cli._study import run_study
         return run_study(args)
     if not args.world or not args.mission:
-        raise UsageError("--world and --mission are required (or --study paper)")
+        raise UsageError("--world and --mission are required (or --study paper|planner)")
     if args.trials < 1:
         raise UsageError(f"--trials: expected at least 1, got {args.trials}")
     if args.jobs < 1:
         raise UsageError(f"--jobs: expected at least 1, got {args.jobs}")
-    cfg = apply_mode(load_config(args.config), args.passive, args.lam, args.autotune)
+    cfg = load_config(args.config)
+    if args.paper:
+        apply_paper(cfg, "sim")
+    cfg = apply_mode(cfg, args.passive, args.lam, args.autotune)
     world, mission = load_scenario(args.world, args.mission)
     sc = Scenario(cfg, args.world, args.mission, args.state)
     observers = _observers(args, cfg, world, mission)
     seeds = [args.seed + i for i in range(args.trials)]
     results = run_trials(sc, seeds, min(args.jobs, os.cpu_count() or 1), observers)
-    title = f"{world.name}: {mode_name(args)}, state {args.state}, {args.trials} trial(s) from seed {args.seed}"
+    title = (f"{world.name}: {mode_name(args)}, planner {cfg['navigation']['planner']}, state {args.state}, "
+             f"{args.trials} trial(s) from seed {args.seed}")
     write_outputs(Path(args.out), results, world, mission, cfg, title)
     for r in results:
         s = r.summary

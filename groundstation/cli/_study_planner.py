@@ -1,0 +1,95 @@
+"""`groundstation sim --study planner --out DIR`: the planner above the field, off vs on (issue 11).
+
+Every paper world and arena_home, N seeds each (`--study-trials`, default 5 here), flown with
+`navigation.planner: off` (the paper's method) and `texture` (the texture map and planner), in
+the state the paper's study flies each world (the odometry where localization is the question,
+motion capture for the local minima and the textured floor; arena_home on the odometry).
+Written as DIR/study_planner.md (the table: reached, tracked fraction, path length, blind
+distance, for both), DIR/study.json (every trial's summary) and one folder per cell.
+Runs through cli/_study.py's `run_cells` (worker processes, seed order).
+"""
+from __future__ import annotations
+
+import json
+import shlex
+from pathlib import Path
+
+from groundstation.cli._runs import jsonable
+from groundstation.cli._study import Cell, _ms, _pct, _s, blind_distance_m, run_cells, write_cells
+from groundstation.config import dump_config, load_config
+
+WORLDS = (("paper_plain_strip", "vo"), ("paper_gap", "vo"), ("paper_corridor", "vo"),
+          ("paper_textured", "mocap"), ("paper_bifurcation", "mocap"), ("paper_dead_end", "mocap"),
+          ("arena_home", "vo"))
+DEFAULT_TRIALS = 5
+
+
+def cells(n: int) -> list[Cell]:
+    out = []
+    for world, state in WORLDS:
+        for planner in ("off", "texture"):
+            out.append(Cell(f"{world}_{planner}", world, f"planner {planner}", state, trials=n, planner=planner))
+    return out
+
+
+def _count(c: Cell, prefix: str) -> int:
+    return sum(v for r in c.results for k, v in r.summary["events"].items() if k.startswith(prefix))
+
+
+def _side(c: Cell) -> str:
+    n = len(c.results)
+    reached = sum(r.summary["reached_goal"] for r in c.results)
+    blind = [blind_distance_m(r.rows) for r in c.results]
+    return (f"{reached}/{n} | {_pct(_s(c, 'tracked_fraction'))} | {_ms(_s(c, 'path_length_m'), unit=' m')} | "
+            f"{_ms(blind, unit=' m')}")
+
+
+def table(by_key: dict[str, Cell]) -> str:
+    rows = ["| World | State | Trials | Off: reached | Off: tracked | Off: path | Off: blind "
+            "| On: reached | On: tracked | On: path | On: blind | On: events |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for world, state in WORLDS:
+        off, on = by_key[f"{world}_off"], by_key[f"{world}_texture"]
+        events = (f"{_count(on, 'BLIND_CROSSING ')} blind crossings, {_count(on, 'STALLED')} stalls, "
+                  f"{_count(on, 'STUCK')} stuck, {_count(on, 'REROUTE')} reroutes")
+        rows.append(f"| {world} | {state} | {len(on.results)} | {_side(off)} | {_side(on)} | {events} |")
+    return "\n".join(rows)
+
+
+def run_planner_study(args) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = load_config(args.config)
+    n = DEFAULT_TRIALS if args.study_trials is None else max(1, args.study_trials)
+    todo = cells(n)
+    n_jobs, wall = run_cells(todo, base, args)
+    by_key = {c.key: c for c in todo}
+    write_cells(out, todo, base)
+    sim_total = sum(r.summary["sim_time_s"] for c in todo for r in c.results)
+    cmd = "groundstation sim --study planner --out " + shlex.quote(str(args.out))
+    if n != DEFAULT_TRIALS:
+        cmd += f" --study-trials {n}"
+    if args.config:
+        cmd += f" --config {shlex.quote(args.config)}"
+    if args.seed:
+        cmd += f" --seed {args.seed}"
+    n_runs = sum(c.trials for c in todo)
+    md = ["# The planner above the field: off vs on", "",
+          f"Produced by `{cmd}` ({n_runs} runs, {sim_total:.0f} s simulated in {wall:.0f} s on {n_jobs} "
+          f"process(es)). Seeds {args.seed}..{args.seed + n - 1}; per-cell folders hold summary.json, "
+          f"trajectory.csv, report.png (and texture_map.npz with the planner on).", "",
+          table(by_key), "",
+          "Off = `navigation.planner: off`, the paper's method; on = `texture`, the texture map and the "
+          "planner above the field. Reached = mission complete within sim.reach_tolerance_m of the goal "
+          "(true position) before the timeout (30 s + 3 x the nominal time). Tracked = share of flying "
+          "frames the odometry tracked. Path = true path length. Blind = true distance flown while the "
+          "odometry was lost (mean ± std over the trials). Events are totals over the trials.", ""]
+    (out / "study_planner.md").write_text("\n".join(md))
+    (out / "study.json").write_text(json.dumps(jsonable(
+        {c.key: {"world": c.world, "state": c.state, "planner": c.planner,
+                 "blind_distance_m": [blind_distance_m(r.rows) for r in c.results],
+                 "trials": [r.summary for r in c.results]} for c in todo}), indent=1) + "\n")
+    (out / "config.yaml").write_text(dump_config(base))
+    print("\n".join(md))
+    print(f"{out}: study_planner.md, study.json; real-time factor {sim_total / wall:.1f}x over {n_jobs} process(es)")
+    return 0
