@@ -36,7 +36,7 @@ worth taking: the marks are dropped and the vehicle crosses where the route in u
 cheapest gap) instead of walking along the edge or exploring far off. The field cannot bridge it (it pulls back to
 the texture behind), so the planner says BLIND_CROSSING with the planned untextured length (to
 the next seen texture or the waypoint) and flies it with λ = `blind_lam` until the vehicle is
-over texture again with no plain floor ahead (BLIND_CROSSING_END, with the length flown).
+over texture again with no plain floor ahead (BLIND_CROSSING_END, with the length crossed).
 
 | quantity      | here              | unit / frame                                   |
 |---------------|-------------------|------------------------------------------------|
@@ -55,14 +55,14 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from groundstation.texture_map import PLAIN, TEXTURED, UNSEEN, MapSnapshot, TextureMap
+from groundstation.texture_map import PLAIN, TEXTURED, MapSnapshot, TextureMap
 
 OFF, TEXTURE = "off", "texture"
 MODES = (TEXTURE, OFF)
 
 # Events (one per decision)
 BLIND_CROSSING = "BLIND_CROSSING"          # + " <length> m": no textured route, crossing plain floor
-BLIND_CROSSING_END = "BLIND_CROSSING_END"  # + " <length> m flown": over texture again
+BLIND_CROSSING_END = "BLIND_CROSSING_END"  # + " <length> m crossed": over texture again
 REROUTE = "REROUTE"                        # a new search turned the aim by more than REROUTE_DEG
 STALL_REPLAN = "STALL_REPLAN"              # a stall: its region marked, a new search
 STUCK = "STUCK"                            # no progress without plain ahead (no OPPOSED needed): marked as a stall
@@ -389,7 +389,7 @@ class Planner:
             if self.blind:
                 self._crossed_plain |= bool(on == PLAIN)
                 if on == TEXTURED and plain_len == 0.0 and (self._crossed_plain or not self._any_plain(cells)):
-                    events.append(f"{BLIND_CROSSING_END} {self._blind_flown:.2f} m flown")
+                    events.append(f"{BLIND_CROSSING_END} {self._blind_flown:.2f} m crossed")
                     self.blind, self._blind_length = False, math.nan
                     self._progress.clear()
             elif stuck and self._frames_since >= p.replan_min_frames:

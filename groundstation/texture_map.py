@@ -4,8 +4,8 @@ Beyond the paper: its field reacts to the current frame and forgets. This map re
 floor cell, whether trackable texture was there, learned only through the camera: each frame
 the front end's inliers, the corners RANSAC rejected and the camera's footprint are projected
 onto the floor plane with the pose the loop already has (motion capture or the odometry) and
-the attitude and height it gives the odometry (`odometry.floor_points`). Never the simulator's
-floor picture.
+the attitude and height it gives the odometry (the same rays and floor plane as
+`odometry.floor_points`). Never the simulator's floor picture.
 
 Per cell three counts accumulate: frames the cell lay inside the footprint (`seen`), inliers
 that fell in it (`hits`) and rejected corners (`rejected`). Over texture the grid selection
@@ -37,7 +37,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from groundstation.camera_model import CameraModel
-from groundstation.odometry import floor_points
 
 UNSEEN, PLAIN, TEXTURED = 0, 1, 2
 CLASS_NAMES = {UNSEEN: "unseen", PLAIN: "plain", TEXTURED: "textured"}
@@ -103,13 +102,15 @@ class TextureMap:
         self.origin_xy_m = np.array([x0, y0], float)
         self.resolution_m = float(res)
         self.shape = (ny, nx)
-        self.seen = np.zeros(self.shape, np.int32)
-        self.hits = np.zeros(self.shape, np.float64)
-        self.rejected = np.zeros(self.shape, np.float64)
+        # counts with a border of zero cells, so the 3 x 3 sums need no padding per frame;
+        # `seen`, `hits`, `rejected` are views of their inside
+        self._counts_p = np.zeros((3, ny + 2, nx + 2), np.float64)     # seen, hits, rejected
+        self._seen_p, self._hits_p, self._rej_p = self._counts_p
+        self.seen, self.hits, self.rejected = (a[1:-1, 1:-1] for a in self._counts_p)
         self.classes = np.zeros(self.shape, np.uint8)
         self.version = 0
         self._snapshot: MapSnapshot | None = None
-        self._footprint: tuple[CameraModel, np.ndarray] | None = None
+        self._camera: tuple[CameraModel, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.frames = 0
 
     # ---- geometry ------------------------------------------------------------------------
@@ -124,22 +125,30 @@ class TextureMap:
         """{W} centre(s) of cell(s) (i, j) [m]; vectorised: returns (..., 2)."""
         return self.origin_xy_m + (np.stack([np.asarray(j, float), np.asarray(i, float)], axis=-1) + 0.5) * self.resolution_m
 
-    def _flat_index(self, xy_m: np.ndarray) -> np.ndarray:
-        """Flat cell index of each point (N,), -1 outside the map."""
-        if len(xy_m) == 0:
-            return np.zeros(0, np.int64)
-        ij = np.floor((xy_m - self.origin_xy_m) / self.resolution_m).astype(np.int64)
-        ok = (ij[:, 0] >= 0) & (ij[:, 0] < self.shape[1]) & (ij[:, 1] >= 0) & (ij[:, 1] < self.shape[0])
-        return np.where(ok, ij[:, 1] * self.shape[1] + ij[:, 0], -1)
-
     @staticmethod
     def footprint_px(camera: CameraModel, inset_px: float) -> np.ndarray:
-        """The image border inset by `inset_px`, as undistorted pixels (8, 2): corners and edge
-        midpoints (distortion bends the edges; the midpoints keep the outline close)."""
+        """The image border inset by `inset_px`, as undistorted pixels: its corners (4, 2), and
+        with lens distortion also the edge midpoints (8, 2) (distortion bends the edges)."""
         w, h, d = camera.width_px - 1.0, camera.height_px - 1.0, inset_px
+        if not camera.has_distortion:
+            return np.array([[d, d], [w - d, d], [w - d, h - d], [d, h - d]])
         raw = np.array([[d, d], [w / 2, d], [w - d, d], [w - d, h / 2], [w - d, h - d], [w / 2, h - d],
                         [d, h - d], [d, h / 2]])
         return camera.undistort_points(raw)
+
+    def _floor_xy(self, camera: CameraModel, points_px: np.ndarray, R: np.ndarray, height_m: float):
+        """`odometry.floor_points` (the same rays, the same plane) with the camera's inverse
+        intrinsics cached: undistorted pixels (N, 2) -> (floor points relative to the camera
+        (N, 2) {W} [m], valid (N,))."""
+        if self._camera is None or self._camera[0] is not camera:
+            self._camera = (camera, np.linalg.inv(camera.K), camera.R_cam_from_body.T,
+                            self.footprint_px(camera, FOOTPRINT_INSET_PX))
+        _, K_inv, R_body_from_cam, _ = self._camera
+        rays = (R @ R_body_from_cam @ K_inv) @ np.vstack([points_px.T, np.ones(len(points_px))])
+        down = -rays[2]
+        valid = down > 1e-3
+        scale = np.where(valid, height_m / np.where(valid, down, 1.0), 0.0)
+        return (rays[:2] * scale).T, valid
 
     # ---- the update ----------------------------------------------------------------------
     def update(self, camera: CameraModel, position_xy_m, R_world_from_body, height_m: float,
@@ -152,22 +161,22 @@ class TextureMap:
         if not np.all(np.isfinite(c)):
             return False
         R = np.asarray(R_world_from_body, float)
-        if self._footprint is None or self._footprint[0] is not camera:
-            self._footprint = (camera, self.footprint_px(camera, FOOTPRINT_INSET_PX))
-        poly_rel, ok = floor_points(self._footprint[1], camera, R, height_m)
-        if not ok.all():                      # a corner ray misses the floor (tilted far): skip the frame
+        inl = np.asarray(inliers_px, float).reshape(-1, 2)
+        rej = np.asarray(rejected_px, float).reshape(-1, 2)
+        if self._camera is None or self._camera[0] is not camera:
+            self._floor_xy(camera, np.zeros((0, 2)), R, height_m)          # caches the camera
+        fp = self._camera[3]
+        rel, valid = self._floor_xy(camera, np.vstack([fp, inl, rej]), R, height_m)   # one projection
+        k = len(fp)
+        if not valid[:k].all():               # a corner ray misses the floor (tilted far): skip the frame
             return False
-        poly = poly_rel + c
+        xy = rel + c
+        poly = xy[:k]
         self.frames += 1
         res = self.resolution_m
-        counted = []
-        for pts in (inliers_px, rejected_px):
-            pts = np.asarray(pts, float).reshape(-1, 2)
-            rel, valid = floor_points(pts, camera, R, height_m) if len(pts) else (np.zeros((0, 2)), np.zeros(0, bool))
-            counted.append(rel[valid] + c)
         # cells whose centres lie in the footprint: test only its bounding box, which is also
         # where classes can change (grown to any point that fell in the inset border)
-        every = np.vstack([poly, *counted])
+        every = xy[valid]
         lo = np.floor((every.min(axis=0) - self.origin_xy_m) / res).astype(int)
         hi = np.floor((every.max(axis=0) - self.origin_xy_m) / res).astype(int)
         j0, i0 = max(lo[0], 0), max(lo[1], 0)
@@ -178,11 +187,12 @@ class TextureMap:
         centres = self.origin_xy_m + (np.column_stack([jj.ravel(), ii.ravel()]) + 0.5) * res
         inside = points_in_convex(poly, centres).reshape(jj.shape)
         self.seen[i0:i1 + 1, j0:j1 + 1] += inside
-        for xy, acc in zip(counted, (self.hits, self.rejected)):
-            idx = self._flat_index(xy)
-            idx = idx[idx >= 0]
-            if len(idx):
-                np.add.at(acc.reshape(-1), idx, 1.0)
+        for sel, acc in ((slice(k, k + len(inl)), self._hits_p), (slice(k + len(inl), None), self._rej_p)):
+            pts = xy[sel][valid[sel]]
+            if len(pts):
+                ij = np.floor((pts - self.origin_xy_m) / res).astype(np.int64)
+                ok = (ij[:, 0] >= 0) & (ij[:, 0] < self.shape[1]) & (ij[:, 1] >= 0) & (ij[:, 1] < self.shape[0])
+                np.add.at(acc, (ij[ok, 1] + 1, ij[ok, 0] + 1), 1.0)
         return self._classify(i0, i1 + 1, j0, j1 + 1)
 
     def _classify(self, i0: int, i1: int, j0: int, j1: int) -> bool:
@@ -190,22 +200,15 @@ class TextureMap:
         p = self.params
         ny, nx = self.shape
         i0, i1, j0, j1 = max(i0 - 1, 0), min(i1 + 1, ny), max(j0 - 1, 0), min(j1 + 1, nx)
-        a0, a1, b0, b1 = max(i0 - 1, 0), min(i1 + 1, ny), max(j0 - 1, 0), min(j1 + 1, nx)
-        pad = ((i0 - a0 == 0) * 1, (a1 - i1 == 0) * 1), ((j0 - b0 == 0) * 1, (b1 - j1 == 0) * 1)
-
-        def pooled(a: np.ndarray) -> np.ndarray:        # 3 x 3 sums over [i0:i1, j0:j1]
-            q = np.pad(a[a0:a1, b0:b1], pad)
-            h, w = i1 - i0, j1 - j0
-            return sum(q[di:di + h, dj:dj + w] for di in range(3) for dj in range(3))
-
-        s, h, r = pooled(self.seen), pooled(self.hits), pooled(self.rejected)
-        own_hits = self.hits[i0:i1, j0:j1]
-        tex = (own_hits >= 1) & (h >= p.textured_rate * np.maximum(s, 1)) & (h >= r)
+        a = self._counts_p[:, i0:i1 + 2, j0:j1 + 2]      # the box and its ring (zero border outside)
+        rows = a[:, :-2] + a[:, 1:-1] + a[:, 2:]           # 3 x 3 sums, separable
+        s, hh, r = rows[:, :, :-2] + rows[:, :, 1:-1] + rows[:, :, 2:]
+        tex = (self.hits[i0:i1, j0:j1] >= 1) & (hh >= p.textured_rate * np.maximum(s, 1)) & (hh >= r)
         new = np.where(tex, TEXTURED, np.where(self.seen[i0:i1, j0:j1] >= p.plain_min_frames, PLAIN, UNSEEN))
         old = self.classes[i0:i1, j0:j1]
         if np.array_equal(new, old):
             return False
-        old[...] = new.astype(np.uint8)
+        old[...] = new
         self.version += 1
         return True
 

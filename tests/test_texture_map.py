@@ -34,14 +34,14 @@ def test_a_point_projects_into_the_cell_below_it_with_the_mount_and_yaw():
     m = TextureMap(TextureMapParams(), (0.0, 0.0, 4.0, 3.0))
     c = CAM.principal_point_px
     fx = CAM.K[0, 0]
-    # straight down under the camera, and half a metre to the image's right: body -y (default mount)
-    m.update(CAM, (2.0, 1.5), LEVEL, 1.0, np.array([c, c + [0.5 * fx, 0.0]]), np.zeros((0, 2)))
-    assert m.hits[m.cell_of((2.0, 1.5))] == 1 and m.hits[m.cell_of((2.0, 1.0))] == 1
+    # straight down under the camera, and 0.6 m to the image's right: body -y (default mount)
+    m.update(CAM, (2.1, 1.6), LEVEL, 1.0, np.array([c, c + [0.6 * fx, 0.0]]), np.zeros((0, 2)))
+    assert m.hits[m.cell_of((2.1, 1.6))] == 1 and m.hits[m.cell_of((2.1, 1.0))] == 1
     assert m.hits.sum() == 2
     # yawed 90 deg left: body -y is world +x
     m2 = TextureMap(TextureMapParams(), (0.0, 0.0, 4.0, 3.0))
-    m2.update(CAM, (2.0, 1.5), rot_z(np.pi / 2), 1.0, np.array([c + [0.5 * fx, 0.0]]), np.zeros((0, 2)))
-    assert m2.hits[m2.cell_of((2.5, 1.5))] == 1
+    m2.update(CAM, (2.1, 1.6), rot_z(np.pi / 2), 1.0, np.array([c + [0.6 * fx, 0.0]]), np.zeros((0, 2)))
+    assert m2.hits[m2.cell_of((2.7, 1.6))] == 1
 
 
 def test_the_footprint_is_seen_plain_after_enough_frames_without_corners():

@@ -39,8 +39,10 @@ SEGMENT_RGBA = (120, 180, 255, 200)
 BODY_RGB = (230, 230, 230)
 ARENA_OUTLINE_RGB = (180, 180, 180)
 
-# texture map cells (RGBA: see-through over the floor picture), the route, its aim
-MAP_TEXTURED_RGBA, MAP_PLAIN_RGBA, MAP_MARKED_RGBA = (60, 220, 90, 110), (235, 60, 50, 120), (230, 60, 230, 170)
+# texture map cells (see-through over the floor picture: Rerun 0.41 ignores a vertex colour's
+# alpha, a mesh's albedo_factor alpha is honoured), the route, its aim
+MAP_TEXTURED_RGB, MAP_PLAIN_RGB, MAP_MARKED_RGB = (60, 220, 90), (235, 60, 50), (230, 60, 230)
+MAP_ALPHA = 0.45
 ROUTE_RGB, ROUTE_BLIND_RGB, AIM_RGB = (80, 200, 255), (255, 150, 0), (255, 230, 0)
 MAP_Z_M, ROUTE_Z_M = 0.01, 0.03     # drawn just above the floor (z = 0), the route above the cells
 
@@ -249,15 +251,15 @@ def _quads(lo_xy: np.ndarray, size_m: float, z_m: float) -> tuple[np.ndarray, np
 
 
 def texture_map_mesh(classes: np.ndarray, origin_xy_m, resolution_m: float, marked_xy_m=None):
-    """(vertices (V, 3), triangles (T, 3), RGBA colours (V, 4) uint8) of the texture map: one
-    see-through square per seen cell (textured green, plain red; unseen cells are not drawn),
-    and the stall-marked cells (magenta) just above them. Empty arrays when nothing is seen."""
+    """(vertices (V, 3), triangles (T, 3), RGB colours (V, 3) uint8) of the texture map: one
+    square per seen cell (textured green, plain red; unseen cells are not drawn), and the
+    stall-marked cells (magenta) just above them; drawn with MAP_ALPHA. Empty when nothing is seen."""
     from groundstation.texture_map import PLAIN, TEXTURED
     cls = np.asarray(classes)
     o = np.asarray(origin_xy_m, float).reshape(2)
     ii, jj = np.nonzero((cls == TEXTURED) | (cls == PLAIN))
     lo = o + np.column_stack([jj, ii]) * resolution_m
-    rgba = np.where((cls[ii, jj] == TEXTURED)[:, None], MAP_TEXTURED_RGBA, MAP_PLAIN_RGBA).astype(np.uint8)
+    rgba = np.where((cls[ii, jj] == TEXTURED)[:, None], MAP_TEXTURED_RGB, MAP_PLAIN_RGB).astype(np.uint8)
     verts, tris = _quads(lo, resolution_m, MAP_Z_M)
     colors = np.repeat(rgba, 4, axis=0)
     m = np.zeros((0, 2)) if marked_xy_m is None else np.asarray(marked_xy_m, float).reshape(-1, 2)
@@ -265,7 +267,7 @@ def texture_map_mesh(classes: np.ndarray, origin_xy_m, resolution_m: float, mark
         mv, mt = _quads(m - resolution_m / 2, resolution_m, MAP_Z_M + 0.002)
         tris = np.vstack([tris, mt + len(verts)])
         verts = np.vstack([verts, mv])
-        colors = np.vstack([colors, np.tile(np.array(MAP_MARKED_RGBA, np.uint8), (len(mv), 1))])
+        colors = np.vstack([colors, np.tile(np.array(MAP_MARKED_RGB, np.uint8), (len(mv), 1))])
     return verts, tris.astype(np.uint32), colors
 
 

@@ -122,7 +122,7 @@ def log_scene(r, p: VizParams, cam: CameraModel, field_grid_px: np.ndarray, floo
                              (E.VEL_CMD, O.CMD_RGB, "v")):
         r.log(path, rr.Arrows2D.from_fields(origins=[center], colors=[rgb], radii=2.5, labels=[label]), static=True)
     r.log(E.CMD_VEL, rr.Arrows3D.from_fields(colors=[O.CMD_RGB], radii=0.01), static=True)
-    r.log(E.PLAN_AIM, rr.Points3D.from_fields(colors=[O.AIM_RGB], radii=0.06, labels=["aim"]), static=True)
+    r.log(E.PLAN_AIM, rr.Points3D.from_fields(colors=[O.AIM_RGB], radii=0.08, labels=["aim"]), static=True)
     # The body: axes (x red forward, y green left, z blue up) and a Crazyflie-sized box.
     r.log(E.DRONE, rr.TransformAxes3D(0.25), static=True)
     r.log(E.DRONE_BODY, rr.Boxes3D(half_sizes=[[0.05, 0.05, 0.015]], colors=[O.BODY_RGB], fill_mode="solid"),
@@ -295,7 +295,7 @@ class RerunLogger:
             strip, rgb, aim = O.plan_geometry(plan.route_xy_m, plan.aim_xy_m, plan.blind)
             label = f"blind crossing {plan.blind_length_m:.1f} m" if plan.blind else "route"
             self.rec.log(E.PLAN_ROUTE, rr.LineStrips3D([strip] if len(strip) >= 2 else [], colors=[rgb],
-                                                      radii=0.025, labels=[label]))
+                                                      radii=0.04, labels=[label]))
             self.rec.log(E.PLAN_AIM, rr.Points3D.from_fields(positions=aim))
             self._plan_logged_t, self._plan_blind = rec.t_s, plan.blind
 
@@ -304,7 +304,8 @@ class RerunLogger:
         verts, tris, colors = O.texture_map_mesh(snap.classes, snap.origin_xy_m, snap.resolution_m, marked)
         if len(verts):
             self.rec.log(E.TEXTURE_MAP, rr.Mesh3D(vertex_positions=verts, triangle_indices=tris,
-                                                 vertex_colors=O.pack_rgba(colors)))
+                                                 vertex_colors=O.pack_rgba(colors),
+                                                 albedo_factor=[1.0, 1.0, 1.0, O.MAP_ALPHA]))
         self._map_key, self._map_pending = key, None
 
     def _log_waypoints(self, rec: LoopRecord) -> None:
