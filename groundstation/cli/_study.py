@@ -215,7 +215,7 @@ def run_cells(cells: list[Cell], base: dict, args) -> tuple[int, float]:
         cfg = cell_config(base, c)
         for k in range(c.trials):
             jobs.append((c, Scenario(cfg, world, mission, c.state), args.seed + k))
-    n_jobs = max(1, min(args.jobs if args.jobs > 1 else (os.cpu_count() or 1), len(jobs)))
+    n_jobs = max(1, min(args.jobs, os.cpu_count() or 1, len(jobs)))    # --jobs (default 1): the machine may be shared
     print(f"study: {len(jobs)} runs in {n_jobs} process(es)", file=sys.stderr)
     wall0 = time.perf_counter()
     # spawn, not fork: a forked child hangs in OpenCV's thread pool once the parent used it.
