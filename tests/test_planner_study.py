@@ -43,3 +43,24 @@ def test_the_table_puts_planner_off_and_on_side_by_side_for_every_world():
     assert cols[3] == "0/2" and cols[7] == "2/2"                     # reached: off, on
     assert cols[6].startswith("3.50 ± 0.50") and cols[10].startswith("0.00")   # blind distance
     assert "1 blind crossings" in cols[11]
+
+
+def test_the_paper_study_flies_the_paper_without_the_planner_and_adds_six_planner_rows():
+    from groundstation.cli._study import cell_config, plan, table
+    from groundstation.config import load_config
+
+    cells = plan(3)
+    base = load_config()
+    with_planner = [c for c in cells if cell_config(base, c)["navigation"]["planner"] != "off"]
+    assert [c.world for c in with_planner] == ["paper_plain_strip", "paper_gap", "paper_corridor", "paper_textured",
+                                               "paper_bifurcation", "paper_dead_end"]
+    assert all(c.key.startswith("e6_") for c in with_planner)
+    for c in cells:
+        r = fake(True, 1.0, 10.5, (0.0, 0.0))
+        r.summary.update(first_lost_progress=None, final_goal_distance_m=0.15, stalled=False, end_reason="mission complete",
+                         first_stall_xy_m=None, final_estimate_error_m=0.01, straight_length_m=10.0,
+                         path_overhead_frac=0.05)
+        c.results = [r] * c.trials
+    lines = table({c.key: c for c in cells}).splitlines()
+    e6 = [line for line in lines if "active + planner" in line]
+    assert len(e6) == 6 and "Beyond the paper: planner on" in e6[0] and all("blind 0.00 ± 0.00 m" in line for line in e6)
