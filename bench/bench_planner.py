@@ -8,7 +8,9 @@
 2. Alone, on the default 14 x 8 m map (56 x 32 cells) at 1 m over a textured floor: one map
    update with 100 inliers and 10 rejected corners; one search (Dijkstra over the grid).
 3. Real-time factor with the planner on vs off: paper_textured (state mocap; both fly ~10 m
-   and arrive), runs alternated `--repeat` times, medians compared (the cost budget: <= 10 %).
+   and arrive), runs alternated `--repeat` times, medians compared (the cost budget: <= 10 %),
+   also as CPU time of this process per frame (less sensitive to other work on the machine
+   than the wall time; OpenCV runs single-threaded here so the two agree on an idle machine).
 Budgets (issue 11): map <= 1 ms a frame, a search <= 20 ms and never in more than one frame in ten.
 """
 from __future__ import annotations
@@ -104,14 +106,19 @@ def rtf(world: str, seed: int, repeat: int) -> dict:
         for mode in ("off", "texture"):
             cfg = load_config()
             cfg["navigation"]["planner"] = mode
+            c0 = time.process_time()
             res, _, _ = run_one(scenario(world, copy.deepcopy(cfg)), seed)
+            cpu = time.process_time() - c0
             s = res.summary
-            out[mode].append({"rtf": s["realtime_factor"], "ms_per_frame": 1e3 * s["wall_time_s"] / max(1, s["frames"]),
-                              "reached": s["reached_goal"]})
+            n = max(1, s["frames"])
+            out[mode].append({"rtf": s["realtime_factor"], "ms_per_frame": 1e3 * s["wall_time_s"] / n,
+                              "cpu_ms_per_frame": 1e3 * cpu / n, "reached": s["reached_goal"]})
     med = {m: float(np.median([r["rtf"] for r in v])) for m, v in out.items()}
     per_frame = {m: float(np.median([r["ms_per_frame"] for r in v])) for m, v in out.items()}
+    cpu = {m: float(np.median([r["cpu_ms_per_frame"] for r in v])) for m, v in out.items()}
     return {"world": world, "runs": out, "rtf_median": med, "wall_ms_per_frame_median": per_frame,
-            "cost_frac": per_frame["texture"] / per_frame["off"] - 1.0}
+            "cpu_ms_per_frame_median": cpu, "cost_frac": per_frame["texture"] / per_frame["off"] - 1.0,
+            "cpu_cost_frac": cpu["texture"] / cpu["off"] - 1.0}
 
 
 def main() -> int:
@@ -120,6 +127,8 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=3, help="alternated off/on runs for the real-time factor")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    import cv2
+    cv2.setNumThreads(1)             # as in the study's workers: one process, one core's worth of work
     out = {"load_avg_start": os.getloadavg(),
            "loop": [in_the_loop(w, args.seed) for w in ("paper_dead_end", "paper_bifurcation")],
            "alone": alone(), "rtf": rtf("paper_textured", args.seed, args.repeat), "load_avg_end": os.getloadavg()}
@@ -139,7 +148,9 @@ def main() -> int:
     r = out["rtf"]
     print(f"{r['world']}: real-time factor off {r['rtf_median']['off']:.2f}x, on {r['rtf_median']['texture']:.2f}x; "
           f"wall per frame off {r['wall_ms_per_frame_median']['off']:.2f} ms, on {r['wall_ms_per_frame_median']['texture']:.2f} ms "
-          f"-> planner cost {100 * r['cost_frac']:+.1f} % (median of {args.repeat} alternated runs each)")
+          f"-> planner cost {100 * r['cost_frac']:+.1f} %; CPU per frame off {r['cpu_ms_per_frame_median']['off']:.2f} ms, "
+          f"on {r['cpu_ms_per_frame_median']['texture']:.2f} ms -> {100 * r['cpu_cost_frac']:+.1f} % "
+          f"(medians of {args.repeat} alternated runs each)")
     return 0
 
 

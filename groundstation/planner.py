@@ -67,7 +67,9 @@ REROUTE = "REROUTE"                        # a new search turned the aim by more
 STALL_REPLAN = "STALL_REPLAN"              # a stall: its region marked, a new search
 STUCK = "STUCK"                            # no progress without plain ahead (no OPPOSED needed): marked as a stall
 REROUTE_DEG = 45.0                         # ours: a search turning the aim more than this is a REROUTE
-SIGHT_M, SIGHT_POINTS = 8.0, 40            # ours: how far along the route string pulling looks, in how many points
+SIGHT_M, SIGHT_POINTS = 8.0, 24            # ours: how far along the route string pulling looks, in how many points
+STUCK_SAMPLE_S = 0.1                       # ours: progress is sampled this often
+AIM_STEP_M = 0.025                         # ours: the aim is recomputed when the vehicle moved this much (memo)
 
 
 @dataclass(frozen=True)
@@ -177,6 +179,9 @@ class Planner:
         self._last_xy: np.ndarray | None = None
         self._crossed_plain = False
         self._progress: deque = deque()           # (t_s, x, y, asked speed) over stuck_time_s
+        self._memo_field = None
+        self._memo: dict = {}
+        self._stuck_now = False
         self.searches = 0
 
     # ---- inputs ----------------------------------------------------------------------------
@@ -202,15 +207,19 @@ class Planner:
     def _stuck(self, t_s: float, xy: np.ndarray, speed_mps: float) -> bool:
         """Whether the vehicle moved less than stuck_frac of what v_g asked over stuck_time_s."""
         p, w = self.params, self._progress
+        if w and t_s - w[-1][0] < STUCK_SAMPLE_S:          # one sample a tenth of a second is plenty
+            return self._stuck_now
         w.append((t_s, xy[0], xy[1], speed_mps))
         while w and w[0][0] < t_s - p.stuck_time_s:
             w.popleft()
         if not w or t_s - w[0][0] < 0.95 * p.stuck_time_s:
+            self._stuck_now = False
             return False
         pts = np.array([(q[1], q[2]) for q in w])
         moved = float(np.max(np.hypot(*(pts - pts[0]).T)))
         asked = float(np.mean([q[3] for q in w])) * p.stuck_time_s
-        return moved < p.stuck_frac * asked
+        self._stuck_now = moved < p.stuck_frac * asked
+        return self._stuck_now
 
     # ---- costs -----------------------------------------------------------------------------
     def cell_costs(self, marks: bool = True) -> np.ndarray:
@@ -257,9 +266,9 @@ class Planner:
         return np.array(out, np.int64)
 
     def _line_cost(self, xy: np.ndarray, targets: np.ndarray) -> np.ndarray:
-        """Cost of the straight segments xy -> each target (K,), sampled at res / 3."""
+        """Cost of the straight segments xy -> each target (K,), sampled at res / 2."""
         m = self.map
-        step = m.resolution_m / 3.0
+        step = m.resolution_m / 2.0
         d = np.hypot(*(targets - xy).T)
         n = np.maximum(1, np.ceil(d / step).astype(int))
         nmax = int(n.max())
@@ -308,15 +317,30 @@ class Planner:
         return float(np.sum(span[bad[k0:k1]])), float(np.sum(span))
 
     def _route_from(self, xy: np.ndarray, wp: np.ndarray, here):
-        """(route cells, their points with the waypoint last, aim) from the vehicle's cell, or None."""
+        """(route cells, their points with the waypoint last, aim) from the vehicle's cell, or None.
+        Memoised until the next search or mark: per cell the route, per AIM_STEP_M of position the aim."""
         if self._dist is None or here is None:
             return None
-        cells = self._route(here[0] * self.map.shape[1] + here[1])
+        field = (self.searches, len(self._marked_xy), tuple(wp))
+        if self._memo_field != field:
+            self._memo_field, self._memo = field, {}
+        start = here[0] * self.map.shape[1] + here[1]
+        key = (start, round(float(xy[0]) / AIM_STEP_M), round(float(xy[1]) / AIM_STEP_M))
+        hit = self._memo.get(key)
+        if hit is not None:
+            return hit
+        route = self._memo.get(start)
+        if route is None:
+            cells = self._route(start)
+            pts = self.map.cell_center(*np.unravel_index(cells, self.map.shape)) if len(cells) else None
+            if pts is not None:
+                pts[-1] = wp
+            route = self._memo[start] = (cells, pts)
+        cells, pts = route
         if not len(cells):
             return None
-        pts = self.map.cell_center(*np.unravel_index(cells, self.map.shape))
-        pts[-1] = wp
-        return cells, pts, self._aim(xy, cells, pts)
+        out = self._memo[key] = (cells, pts, self._aim(xy, cells, pts))
+        return out
 
     def _path_cost(self, pts: np.ndarray, xy: np.ndarray) -> float:
         """Cost of the polyline xy -> pts without the stall marks (each segment: its length x the

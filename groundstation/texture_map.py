@@ -88,6 +88,18 @@ def points_in_convex(poly_xy: np.ndarray, pts_xy: np.ndarray) -> np.ndarray:
     return np.all(cross >= 0, axis=1) | np.all(cross <= 0, axis=1)
 
 
+def _inside_convex(poly_xy: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """`points_in_convex` for grids of points x, y (same shape): a half-plane test per edge."""
+    a = poly_xy
+    e = np.roll(a, -1, axis=0) - a
+    pos = neg = None
+    for (ax, ay), (ex, ey) in zip(a, e):
+        c = ex * (y - ay) - ey * (x - ax)
+        pos = c >= 0 if pos is None else pos & (c >= 0)
+        neg = c <= 0 if neg is None else neg & (c <= 0)
+    return pos | neg
+
+
 class TextureMap:
     """The grid and its counts; `update` once per frame, `classes` and `snapshot()` to read."""
 
@@ -108,6 +120,8 @@ class TextureMap:
         self._seen_p, self._hits_p, self._rej_p = self._counts_p
         self.seen, self.hits, self.rejected = (a[1:-1, 1:-1] for a in self._counts_p)
         self.classes = np.zeros(self.shape, np.uint8)
+        jj, ii = np.meshgrid(np.arange(nx), np.arange(ny))
+        self._cx, self._cy = x0 + (jj + 0.5) * res, y0 + (ii + 0.5) * res      # cell centres
         self.version = 0
         self._snapshot: MapSnapshot | None = None
         self._camera: tuple[CameraModel, np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -183,10 +197,8 @@ class TextureMap:
         j1, i1 = min(hi[0], self.shape[1] - 1), min(hi[1], self.shape[0] - 1)
         if j1 < j0 or i1 < i0:
             return False
-        jj, ii = np.meshgrid(np.arange(j0, j1 + 1), np.arange(i0, i1 + 1))
-        centres = self.origin_xy_m + (np.column_stack([jj.ravel(), ii.ravel()]) + 0.5) * res
-        inside = points_in_convex(poly, centres).reshape(jj.shape)
-        self.seen[i0:i1 + 1, j0:j1 + 1] += inside
+        cx, cy = self._cx[i0:i1 + 1, j0:j1 + 1], self._cy[i0:i1 + 1, j0:j1 + 1]
+        self.seen[i0:i1 + 1, j0:j1 + 1] += _inside_convex(poly, cx, cy)
         for sel, acc in ((slice(k, k + len(inl)), self._hits_p), (slice(k + len(inl), None), self._rej_p)):
             pts = xy[sel][valid[sel]]
             if len(pts):
