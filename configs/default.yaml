@@ -58,7 +58,7 @@ navigation:                # beyond the paper (issue 11)
     switch_margin_frac: 0.1  # ours: another route must be this much cheaper
     lookahead_m: 1.5       # ours: farthest aim point along the route
     replan_min_frames: 10  # ours: at most one search in this many frames
-    blind_min_m: 0.5       # ours: stuck with this much plain ahead: cross blind
+    blind_min_m: 0.25      # ours: stuck with this much plain ahead (a cell): cross blind
     blind_lookahead_m: 0.75  # ours: ...beginning this close ahead
     blind_lam: 1.0         # ours: lambda while crossing (the field would pull back)
     stall_mark_m: 0.75     # ours: a stall marks cells within this of the point this far ahead

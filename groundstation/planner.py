@@ -30,10 +30,11 @@ with `supervisor.stall_action: replan`). Stuck, the cells within `stall_mark_m` 
 `stall_mark_m` ahead toward the aim are marked and the route searched again (STUCK,
 STALL_REPLAN): the vehicle backs out of a dead-end spur and takes a detour when one exists.
 But if the route ahead had at least `blind_min_m` of plain floor beginning within
-`blind_lookahead_m`, and the new route crosses at least as much plain floor elsewhere or costs
-(without the marks) more than `detour_frac` above the route in use, there is no way around
-worth taking: the marks are dropped and the vehicle crosses where the route in use did (the
-cheapest gap) instead of walking along the edge or exploring far off. The field cannot bridge it (it pulls back to
+`blind_lookahead_m`, and the new route crosses at least as much plain floor elsewhere, or costs
+(without the marks) more than `detour_frac` above the route in use, or a way round was already
+tried at plain floor on this leg (then plain floor within RETRY_NEAR_M on the route counts),
+there is no way around worth taking: the marks are dropped and the vehicle crosses where the
+route in use does (the cheapest gap) instead of walking along the edge or exploring far off. The field cannot bridge it (it pulls back to
 the texture behind), so the planner says BLIND_CROSSING with the planned untextured length (to
 the next seen texture or the waypoint) and flies it with λ = `blind_lam` until the vehicle is
 over texture again with no plain floor ahead (BLIND_CROSSING_END, with the length crossed).
@@ -68,6 +69,7 @@ STALL_REPLAN = "STALL_REPLAN"              # a stall: its region marked, a new s
 STUCK = "STUCK"                            # no progress without plain ahead (no OPPOSED needed): marked as a stall
 REROUTE_DEG = 45.0                         # ours: a search turning the aim more than this is a REROUTE
 SIGHT_M, SIGHT_POINTS = 8.0, 24            # ours: how far along the route string pulling looks, in how many points
+RETRY_NEAR_M = 3.0                         # ours: after a way round was tried, plain floor this near on the route counts
 STUCK_SAMPLE_S = 0.1                       # ours: progress is sampled this often
 AIM_STEP_M = 0.025                         # ours: the aim is recomputed when the vehicle moved this much (memo)
 
@@ -82,7 +84,7 @@ class PlannerParams:
     switch_margin_frac: float = 0.1   # ours: the route in use costs this much less
     lookahead_m: float = 1.5          # ours: farthest aim point along the route
     replan_min_frames: int = 10       # ours: at most one search in this many frames
-    blind_min_m: float = 0.5          # ours: stuck with this much plain ahead: a blind crossing
+    blind_min_m: float = 0.25         # ours: stuck with this much plain ahead: a blind crossing
     blind_lookahead_m: float = 0.75   # ours: how close ahead that stretch must begin
     blind_lam: float = 1.0            # ours: λ while crossing (1 = the goal velocity alone)
     stall_mark_m: float = 0.75        # ours: cells within this of the point this far ahead toward the aim are marked
@@ -182,6 +184,7 @@ class Planner:
         self._memo_field = None
         self._memo: dict = {}
         self._stuck_now = False
+        self._plain_stucks = 0                     # ways round tried at plain floor this leg
         self.searches = 0
 
     # ---- inputs ----------------------------------------------------------------------------
@@ -298,19 +301,21 @@ class Planner:
         d = float(np.hypot(*(target - xy)))
         return target if d <= p.lookahead_m else xy + (target - xy) * (p.lookahead_m / d)
 
-    def _blind_run(self, cells: np.ndarray, pts: np.ndarray, xy: np.ndarray) -> tuple[float, float]:
+    def _blind_run(self, cells: np.ndarray, pts: np.ndarray, xy: np.ndarray,
+                   within_m: float | None = None) -> tuple[float, float]:
         """(plain length, untextured length) [m] of the stretch of plain or marked cells that
-        begins within blind_lookahead_m ahead, up to the next textured cell; (0, 0) if none."""
-        p = self.params
+        begins within `within_m` (default blind_lookahead_m) ahead, up to the next textured
+        unmarked cell; (0, 0) if none."""
+        within = self.params.blind_lookahead_m if within_m is None else within_m
         cls = self.map.classes.reshape(-1)[cells]
         bad = self._bad(cells)
         seg = np.hypot(*np.diff(np.vstack([xy, pts]), axis=0).T)        # into each route point
         s = np.cumsum(seg)
-        first = np.flatnonzero(bad & (s - seg <= p.blind_lookahead_m))
+        first = np.flatnonzero(bad & (s - seg <= within))
         if not len(first):
             return 0.0, 0.0
         k0 = int(first[0])
-        rest = np.flatnonzero(cls[k0:] == TEXTURED)
+        rest = np.flatnonzero((cls[k0:] == TEXTURED) & ~bad[k0:])
         k1 = k0 + int(rest[0]) if len(rest) else len(cells)
         own = np.append(seg[1:], self.map.resolution_m)                  # each point's share onward
         span = own[k0:k1]
@@ -394,6 +399,7 @@ class Planner:
             self._dist = None
             self._frames_since = 10 ** 9                             # search now
             self._progress.clear()
+            self._plain_stucks = 0
         due = self._dist is None or self._stall_pending or m.version != self._planned_version
         replanned = False
         t_plan = 0.0
@@ -416,24 +422,33 @@ class Planner:
                     events.append(f"{BLIND_CROSSING_END} {self._blind_flown:.2f} m crossed")
                     self.blind, self._blind_length = False, math.nan
                     self._progress.clear()
+                    self._plain_stucks = 0
             elif stuck and self._frames_since >= p.replan_min_frames:
-                # held: mark where it could not go and search again. With plain floor ahead, if
-                # the new route crosses plain floor too, there is no way around: cross where the
-                # route in use does (the cheapest gap), blind, instead of walking along the edge.
+                # Held. With plain floor ahead (or, once a way round was tried at plain floor on
+                # this leg, anywhere on the next RETRY_NEAR_M of the route) and no way round worth
+                # taking, cross it blind where the route in use does (the cheapest gap) instead of
+                # walking along the edge or exploring far off. Otherwise mark where the vehicle
+                # could not go and search again.
+                tried = self._plain_stucks > 0
+                at_plain = plain_len >= p.blind_min_m or (
+                    tried and self._blind_run(cells, pts, xy, RETRY_NEAR_M)[0] >= p.blind_min_m)
+                if at_plain and tried:
+                    _, run_len = self._blind_run(cells, pts, xy, RETRY_NEAR_M)
                 before = (self.marked.copy(), self._marked_xy, self._dist, self._pred, self._cost)
                 self._mark(xy, aim)
                 t_plan += self._search()
                 replanned = True
                 around = self._route_from(xy, wp, here)
-                if plain_len >= p.blind_min_m and (
-                        around is None or self._plain_length(around[0], around[1], xy) >= p.blind_min_m
-                        or self._path_cost(around[1], xy) > (1 + p.detour_frac) * self._path_cost(pts, xy)):
+                if at_plain and (tried or around is None
+                                 or self._plain_length(around[0], around[1], xy) >= p.blind_min_m
+                                 or self._path_cost(around[1], xy) > (1 + p.detour_frac) * self._path_cost(pts, xy)):
                     self.marked, self._marked_xy, self._dist, self._pred, self._cost = before
                     self.blind, self._blind_length, self._blind_flown = True, run_len, 0.0
                     self._crossed_plain = bool(on == PLAIN)
                     events.append(f"{BLIND_CROSSING} {run_len:.2f} m")
                 else:
                     events += [STUCK, STALL_REPLAN]
+                    self._plain_stucks += at_plain
                     if around is not None:
                         cells, pts, aim = around
                 self._progress.clear()
