@@ -4,7 +4,9 @@
 
 1. In the closed loop (simulated runs of paper_dead_end and paper_bifurcation, planner on, no
    viewer): texture-map update per frame (median, p99), planner step per frame, the searches
-   (median, p99, max) and the share of frames with one; the most searches in any 10 frames.
+   (median, p99, max) and the share of frames with one; the most searches in any 10 frames; the
+   time spent in the map and the planner as a share of the run's wall time (its cost, measured
+   inside one run, so other work on the machine inflates both sides alike).
 2. Alone, on the default 14 x 8 m map (56 x 32 cells) at 1 m over a textured floor: one map
    update with 100 inliers and 10 rejected corners; one search (Dijkstra over the grid).
 3. Real-time factor with the planner on vs off: paper_textured (state mocap; both fly ~10 m
@@ -70,7 +72,9 @@ def in_the_loop(world: str, seed: int) -> dict:
     res, _, _ = run_one(scenario(world, load_config()), seed, (t,))
     s = np.array(t.searched, bool)
     window = max((int(s[k:k + 10].sum()) for k in range(max(1, len(s) - 9))), default=0)
+    spent = np.nansum(t.map_ms) + np.nansum(t.step_ms)          # time inside the map and the planner
     return {"world": world, "reached_goal": res.summary["reached_goal"], "frames": res.summary["frames"],
+            "planner_share_of_run": float(spent / (1e3 * res.summary["wall_time_s"])),
             "map_ms": _stats(t.map_ms), "planner_step_ms": _stats(t.step_ms), "search_ms": _stats(t.search_ms),
             "search_frame_share": float(s.mean()) if len(s) else float("nan"), "most_searches_in_10_frames": window}
 
@@ -141,7 +145,8 @@ def main() -> int:
         print(f"{r['world']} (reached {r['reached_goal']}, {r['frames']} frames): map update median {m['median']:.3f} / "
               f"p99 {m['p99']:.3f} ms; planner step median {st['median']:.3f} / p99 {st['p99']:.3f} ms; "
               f"search median {se['median']:.2f} / p99 {se['p99']:.2f} / max {se['max']:.2f} ms in "
-              f"{100 * r['search_frame_share']:.1f} % of frames, at most {r['most_searches_in_10_frames']} in any 10")
+              f"{100 * r['search_frame_share']:.1f} % of frames, at most {r['most_searches_in_10_frames']} in any 10; "
+              f"map + planner = {100 * r['planner_share_of_run']:.1f} % of the run's wall time")
     a = out["alone"]
     print(f"alone ({a['cells']} cells): map update median {a['map_update_ms']['median']:.3f} / p99 "
           f"{a['map_update_ms']['p99']:.3f} ms; search median {a['search_ms']['median']:.2f} / p99 {a['search_ms']['p99']:.2f} ms")
