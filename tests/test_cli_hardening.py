@@ -100,7 +100,8 @@ def test_a_late_write_failure_keeps_the_results_in_a_named_fallback_folder(tmp_p
         assert error and written != Path("/proc/x") and written.name.startswith("groundstation-sim-")
         summary = json.loads((written / "summary.json").read_text())
         assert summary["frames"] == result.summary["frames"] > 0
-        assert {p.name for p in written.iterdir()} == {"summary.json", "trajectory.csv", "config.yaml", "report.png"}
+        assert {p.name for p in written.iterdir()} == {"summary.json", "trajectory.csv", "config.yaml", "report.png",
+                                                     "texture_map.npz"}   # the planner is on by default
     finally:
         for p in written.iterdir():
             p.unlink()
