@@ -1,16 +1,35 @@
-"""Benchmark: real-time factor of `groundstation sim` on the 10 m scenarios, and where the time goes.
+"""Benchmark: real-time factor of `groundstation sim` on the 10 m scenarios against a naive
+reference loop measured in the same run, and where the time goes.
 
-    .venv/bin/python bench/bench_sim.py [--world paper_textured] [--state mocap] [--seed 0] [--json]
+    .venv/bin/python bench/bench_sim.py [--world paper_textured] [--state mocap] [--seed 0]
+                                        [--repeat 2] [--busy] [--json]
 
-One simulated run per world (no viewer), in this process. Prints the real-time factor
-(simulated / wall time of the run itself, world generation excluded) and the median and total
-per-frame cost of the stages: front end (detect, track, RANSAC), navigator, odometry + rest of
-the loop step, camera rendering, and the physics/devices remainder.
+Per world, in this process (no viewer; world generation outside the timing), in turn so that
+each sees the same machine load:
+- `pipelined`: the simulator as `groundstation sim` runs it (`sim.pipeline: true`: render and
+  front end on worker threads);
+- `one thread`: the same run with `sim.pipeline: false` (identical results), with the per-frame
+  stage split (front end and its stages, the rest of the loop step, render, physics/devices);
+- `naive`: a reference loop as one writes it plainly from DESIGN.md, single-threaded: render
+  the floor under the vehicle (one `cv2.warpPerspective` of the full-resolution floor picture,
+  Gaussian noise of `sim_camera.noise_sigma` drawn with `rng.normal` and clipped), the paper's
+  bare OpenCV calls (goodFeaturesToTrack of the 100 strongest corners, LK, fundamental-matrix
+  RANSAC, as `groundstation bench` times them), the APF (`Navigator.step`) on the RANSAC
+  inliers, and a kinematic vehicle that takes the command; no latency, odometry or supervisor;
+  as many frames as the simulated run had.
+Real-time factor = simulated time / wall time of the run (the naive loop: frames / 30 Hz / wall).
+CPU = process time (all threads) per frame. `--busy` keeps one core busy with a spinning child
+process for the whole benchmark (the "other core busy" figure); the child is stopped at the end.
+The 1-minute load average is printed with every figure.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
+import platform
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -44,9 +63,16 @@ class StageTimer:
         pass
 
 
-def bench(world: str, state: str, seed: int) -> dict:
+def world_files(world: str) -> tuple[str, str]:
+    return str(ROOT / "configs" / "worlds" / f"{world}.yaml"), str(ROOT / "configs" / "missions" / f"{world}.yaml")
+
+
+def sim_run(world: str, state: str, seed: int, pipeline: bool) -> dict:
+    """One simulated run; with the stage split when not pipelined (the split needs one thread)."""
     import drivers.sim.camera as cam_mod
 
+    cfg = load_config()
+    cfg["sim"]["pipeline"] = pipeline
     render_ms: list[float] = []
     original = cam_mod.SimCamera.render
 
@@ -57,36 +83,147 @@ def bench(world: str, state: str, seed: int) -> dict:
         finally:
             render_ms.append((time.perf_counter() - t0) * 1e3)
 
-    cam_mod.SimCamera.render = timed_render
+    timer = StageTimer()
+    if not pipeline:
+        cam_mod.SimCamera.render = timed_render
+    c0 = time.process_time()
     try:
-        timer = StageTimer()
-        w = str(ROOT / "configs" / "worlds" / f"{world}.yaml")
-        m = str(ROOT / "configs" / "missions" / f"{world}.yaml")
-        from drivers.sim.world import load_world
-        load_world(w)                                   # generate the floor outside the timing
-        result, _, _ = run_one(Scenario(load_config(), w, m, state), seed, (timer,))
+        result, _, _ = run_one(Scenario(cfg, *world_files(world), state), seed, () if pipeline else (timer,))
     finally:
         cam_mod.SimCamera.render = original
+    cpu_s = time.process_time() - c0
     s = result.summary
     n = max(1, s["frames"])
-    wall_ms = s["wall_time_s"] * 1e3
-    fe, nav, step = np.array(timer.frontend), np.array(timer.nav), np.array(timer.step)
-    other = wall_ms - step.sum() - sum(render_ms)
-    return {
-        "world": world, "state": state, "seed": seed, "frames": s["frames"], "sim_time_s": s["sim_time_s"],
-        "wall_time_s": s["wall_time_s"], "realtime_factor": s["realtime_factor"],
-        "per_frame_ms": {
-            "frontend_median": float(np.median(fe)), "frontend_mean": float(fe.mean()),
+    out = {"frames": s["frames"], "sim_time_s": s["sim_time_s"], "wall_time_s": s["wall_time_s"],
+           "realtime_factor": s["realtime_factor"], "cpu_ms_per_frame": cpu_s * 1e3 / n,
+           "wall_ms_per_frame": s["wall_time_s"] * 1e3 / n, "reached_goal": s["reached_goal"],
+           "summary": {k: v for k, v in s.items() if k not in ("wall_time_s", "realtime_factor")}}
+    if not pipeline:
+        wall_ms = s["wall_time_s"] * 1e3
+        fe, nav, step = np.array(timer.frontend), np.array(timer.nav), np.array(timer.step)
+        out["per_frame_ms"] = {
+            "frontend_mean": float(fe.mean()), "frontend_median": float(np.median(fe)),
             **{f"frontend_{k}_median": float(np.median(v)) for k, v in timer.stages.items()},
             "navigator_median": float(np.median(nav)),
-            "loop_step_median": float(np.median(step)),
             "loop_minus_frontend_mean": float((step - fe).mean()),
-            "render_median": float(np.median(render_ms)) if render_ms else float("nan"),
-            "physics_devices_mean": other / n,
+            "render_mean": float(np.mean(render_ms)) if render_ms else math.nan,
+            "physics_devices_mean": (wall_ms - step.sum() - sum(render_ms)) / n,
             "total_mean": wall_ms / n,
-        },
-        "reached_goal": s["reached_goal"],
-    }
+        }
+    return out
+
+
+def naive_run(world: str, seed: int, max_frames: int) -> dict:
+    """The naive reference loop (module docstring) on the same world and mission, until it
+    arrives or after `max_frames` (its paper-global corners may stall it at a texture boundary,
+    DESIGN.md: the time per frame is the figure)."""
+    import cv2
+
+    from drivers.camera_info import camera_model_from_config
+    from drivers.sim.world import load_world
+    from groundstation.mission import load_mission
+    from groundstation.navigator import Navigator
+    from groundstation.vision import FrontendParams
+
+    cfg = load_config()
+    w, m = world_files(world)
+    wd, mission = load_world(w), load_mission(m)
+    cam = camera_model_from_config(cfg)
+    nav = Navigator.from_config(cfg, cam)
+    fp = FrontendParams.from_config(cfg)
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+    prev = prev_pts = None
+    rng = np.random.default_rng(seed)
+    sigma = float(cfg["sim_camera"]["noise_sigma"])
+    rate = float(cfg["camera"]["rate_hz"])
+    floor = wd.floor_gray
+    A = wd.pixel_from_world_matrix()
+    K_inv = np.linalg.inv(cam.K)
+    R_wc = cam.R_cam_from_body.T                       # level, yaw 0: camera -> world
+    xy = np.array(wd.start[:2], float)
+    goal = mission.waypoints_xy_m[-1]
+    z = mission.altitude_m
+    t_render = t_front = t_apf = 0.0
+    frames = 0
+    wall0 = time.perf_counter()
+    while frames < max_frames:
+        clock = time.perf_counter()
+        M = np.array([[z, 0.0, -xy[0]], [0.0, z, -xy[1]], [0.0, 0.0, -1.0]])
+        H = A @ M @ R_wc @ K_inv                       # image pixel -> floor pixel
+        img = cv2.warpPerspective(floor, H, (cam.width_px, cam.height_px),
+                                  flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderValue=40)
+        img = np.clip(img + rng.normal(0.0, sigma, img.shape), 0, 255).astype(np.uint8)
+        t1 = time.perf_counter()
+        inliers = np.zeros((0, 2))
+        if prev is not None and prev_pts is not None and len(prev_pts):
+            nxt, st, _ = cv2.calcOpticalFlowPyrLK(prev, img, prev_pts, None, winSize=(fp.lk_window_px, fp.lk_window_px),
+                                                  maxLevel=fp.lk_levels, criteria=crit)
+            ok = st.ravel() == 1
+            a, b = prev_pts[ok].reshape(-1, 2), nxt[ok].reshape(-1, 2)
+            if len(a) >= 8:
+                _, mask = cv2.findFundamentalMat(a, b, cv2.FM_RANSAC, fp.ransac_threshold_px, fp.ransac_confidence)
+                if mask is not None and len(mask) == len(b):
+                    inliers = b[mask.ravel().astype(bool)]
+        prev_pts = cv2.goodFeaturesToTrack(img, fp.max_features, fp.quality_level, fp.min_distance_px,
+                                           blockSize=fp.block_size)
+        prev = img
+        t2 = time.perf_counter()
+        d = goal - xy
+        dist = float(np.hypot(*d))
+        v_goal = d / max(dist, 1e-9) * mission.speed_mps
+        rec = nav.step(inliers, v_goal, frames / rate)
+        xy = xy + rec.v_cmd_body_mps / rate             # yaw 0: body = world axes
+        t3 = time.perf_counter()
+        t_render += t1 - clock
+        t_front += t2 - t1
+        t_apf += t3 - t2
+        frames += 1
+        if dist < mission.arrival_radius_m:
+            break
+    wall = time.perf_counter() - wall0
+    n = max(frames, 1)
+    return {"frames": frames, "sim_time_s": frames / rate, "wall_time_s": wall,
+            "realtime_factor": frames / rate / wall, "wall_ms_per_frame": wall * 1e3 / n,
+            "per_frame_ms": {"render": t_render * 1e3 / n, "bare_frontend": t_front * 1e3 / n,
+                             "apf": t_apf * 1e3 / n}}
+
+
+def machine() -> str:
+    model = "?"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import cv2
+    return (f"{model}, {os.cpu_count()} CPUs, Python {platform.python_version()}, OpenCV {cv2.__version__}, "
+            f"numpy {np.__version__}")
+
+
+def bench(world: str, state: str, seed: int, repeat: int) -> dict:
+    from drivers.sim.world import load_world
+
+    load_world(world_files(world)[0])                  # generate the floor outside the timing
+    runs = {"pipelined": [], "one_thread": [], "naive": []}
+    loads = []
+    for _ in range(repeat):
+        runs["pipelined"].append(sim_run(world, state, seed, True))
+        loads.append(os.getloadavg()[0])
+        runs["one_thread"].append(sim_run(world, state, seed, False))
+        loads.append(os.getloadavg()[0])
+        runs["naive"].append(naive_run(world, seed, runs["one_thread"][-1]["frames"]))
+        loads.append(os.getloadavg()[0])
+    same = all(r["summary"] == runs["one_thread"][0]["summary"] for r in runs["pipelined"] + runs["one_thread"])
+    best = {k: max(v, key=lambda r: r["realtime_factor"]) for k, v in runs.items()}
+    return {"world": world, "state": state, "seed": seed, "repeat": repeat, "identical_results": same,
+            "load_1min": [round(x, 2) for x in loads], "runs": runs, "best": best,
+            "pipelined_vs_naive": best["pipelined"]["realtime_factor"] / best["naive"]["realtime_factor"]}
+
+
+def spin() -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", "while True: pass"])
 
 
 def main() -> int:
@@ -94,21 +231,40 @@ def main() -> int:
     ap.add_argument("--world", action="append", help="world name in configs/worlds (repeatable)")
     ap.add_argument("--state", default="mocap", choices=("mocap", "vo"))
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeat", type=int, default=2, help="runs of each kind; the best is reported")
+    ap.add_argument("--busy", action="store_true", help="keep one core busy with a spinning process")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    out = [bench(w, args.state, args.seed) for w in (args.world or ["paper_textured", "paper_plain_strip"])]
+    busy = spin() if args.busy else None
+    try:
+        out = [bench(w, args.state, args.seed, max(1, args.repeat))
+               for w in (args.world or ["paper_textured", "paper_plain_strip"])]
+    finally:
+        if busy is not None:
+            busy.terminate()
+            busy.wait(timeout=5)
+    head = (f"{time.strftime('%Y-%m-%d %H:%M')}, {machine()}, "
+            f"{'one core kept busy' if args.busy else 'no extra load'}")
     if args.json:
-        print(json.dumps(out, indent=2))
+        print(json.dumps({"when": head, "worlds": out}, indent=2))
         return 0
+    print(head)
     for r in out:
-        f = r["per_frame_ms"]
-        print(f"{r['world']} ({r['state']}): {r['frames']} frames, {r['sim_time_s']:.1f} s simulated in "
-              f"{r['wall_time_s']:.1f} s -> real-time factor {r['realtime_factor']:.2f}x")
-        print(f"  per frame [ms]: total {f['total_mean']:.2f} = front end {f['frontend_mean']:.2f} "
-              f"(median {f['frontend_median']:.2f}) + rest of loop step {f['loop_minus_frontend_mean']:.2f} "
-              f"+ render {f['render_median']:.2f} (median) + physics/devices {f['physics_devices_mean']:.2f}")
-        print(f"  front end medians [ms]: detect {f['frontend_detect_median']:.2f}, track (LK) "
-              f"{f['frontend_track_median']:.2f}, RANSAC {f['frontend_ransac_median']:.2f}")
+        b = r["best"]
+        p, o, nv = b["pipelined"], b["one_thread"], b["naive"]
+        print(f"{r['world']} ({r['state']}, seed {r['seed']}), best of {r['repeat']}, load {r['load_1min']}:")
+        print(f"  pipelined   {p['realtime_factor']:5.2f}x real time  ({p['frames']} frames, {p['sim_time_s']:.1f} s "
+              f"in {p['wall_time_s']:.2f} s; {p['wall_ms_per_frame']:.2f} ms wall, {p['cpu_ms_per_frame']:.2f} ms CPU a frame)")
+        print(f"  one thread  {o['realtime_factor']:5.2f}x real time  ({o['wall_ms_per_frame']:.2f} ms wall, "
+              f"{o['cpu_ms_per_frame']:.2f} ms CPU a frame); results identical: {r['identical_results']}")
+        print(f"  naive loop  {nv['realtime_factor']:5.2f}x real time  ({nv['frames']} frames, "
+              f"{nv['wall_ms_per_frame']:.2f} ms a frame: render {nv['per_frame_ms']['render']:.2f}, bare front end {nv['per_frame_ms']['bare_frontend']:.2f}, APF {nv['per_frame_ms']['apf']:.2f})")
+        print(f"  pipelined / naive: {r['pipelined_vs_naive']:.2f}x")
+        f = o["per_frame_ms"]
+        print(f"  one thread per frame [ms]: total {f['total_mean']:.2f} = front end {f['frontend_mean']:.2f} "
+              f"(detect {f['frontend_detect_median']:.2f}, LK {f['frontend_track_median']:.2f}, RANSAC "
+              f"{f['frontend_ransac_median']:.2f} medians) + rest of loop step {f['loop_minus_frontend_mean']:.2f} "
+              f"+ render {f['render_mean']:.2f} + physics/devices {f['physics_devices_mean']:.2f}")
     return 0
 
 

@@ -146,6 +146,7 @@ sim:
   mocap_latency_s: 0.01    # ours
   reach_tolerance_m: 0.5   # ours: reached_goal needs the mission complete AND the true final distance within this
   stop_on_stall: false     # ours: end a run at the first STALLED event (off: some stalls are hesitations the vehicle escapes; runs then end at the timeout)
+  pipeline: true           # ours: render and front end on worker threads, frame k+1 while the loop steps frame k (identical results; false = all on one thread)
 
 sim_camera:
   rate_hz: 0.0             # ours: capture rate of the simulated camera; 0 = camera.rate_hz (paper: 30 Hz)

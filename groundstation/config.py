@@ -506,6 +506,15 @@ def load_config(user_file: str | Path | None = None) -> dict:
     return cfg
 
 
+def merge_over(cfg: dict, data: Any, source: str | Path, where: str = "") -> dict:
+    """`data` (a mapping nested like the defaults, read from `source`) merged into `cfg` with the
+    checks of a user file; `where` prefixes the dotted keys in messages (e.g. a sweep spec's
+    `experiments[2].config`). Changes and returns `cfg`."""
+    _merge(Path(source), cfg, data, where)
+    _check_cross(Path(source), cfg)
+    return cfg
+
+
 def dump_config(cfg: dict) -> str:
     """The effective configuration as YAML, saved beside every run's log."""
     return yaml.safe_dump(cfg, sort_keys=False)

@@ -13,6 +13,15 @@ Per physics step of `dt_s` (simulated time t):
   loop    `step(t, frame, ...)` for each delivered frame, or with no frame once a camera
           period has passed without one (so watchdogs see a dead camera);
   vehicle the record's command (hover setpoint; None = motors off), then `step(dt_s)`.
+Pipelined (`SimSettings.pipeline`, `sim.pipeline`): the camera renders each capture on a worker
+thread and a second worker runs the front end on it as soon as it is rendered, so frame k+1
+is rendered and its corners tracked while this thread steps the physics and the rest of the
+loop for frame k. Nothing waits on a result before the loop needs it: a frame is delivered
+~150 ms (4-5 frames) after its capture, and the front end of frame k+1 needs only frame k's
+(`PipelinedTracker`). OpenCV releases the GIL, so the threads use both cores. The results are
+bit-identical to a run without it: every random draw and every front-end call happens in the
+same order, one thread each.
+
 A run ends when the supervisor leaves the air (mission complete -> LANDING, watchdog,
 abort), at the first STALLED event when `stop_on_stall` (off by default: a stall can be a
 hesitation the vehicle later escapes), or at the timeout.
@@ -23,7 +32,11 @@ below, e.g. `drivers.sim` objects built by `groundstation sim`.
 from __future__ import annotations
 
 import math
+import sys
+import threading
 import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol, Sequence
 
@@ -69,6 +82,7 @@ class SimSettings:
     stop_on_stall: bool = False        # ours
     camera_period_s: float = 1 / 30    # a frame-less loop step after this long without a frame
     seed: int = 0
+    pipeline: bool = True              # ours: render and front end on worker threads (same results)
 
 
 TRUE_HISTORY_S = 0.5      # the camera asks for the pose at capture times up to an exposure back
@@ -108,6 +122,51 @@ class TruePose:
 
     def __call__(self, _t_s: float | None = None) -> Pose:
         return self.update()
+
+
+class PipelinedTracker:
+    """Stands in for `loop.tracker` (a `vision.FeatureTracker`) during a pipelined run.
+
+    `submit(frame)` (the camera's render worker calls it, in capture order) queues the frame's
+    front end on one worker thread; `process(image, t_s)`, the loop's call, returns that
+    frame's result, waiting only if the worker is not done yet. The worker processes the
+    frames in the order the loop will see them (the camera delivers first in, first out), so
+    each call sees the tracker state of a sequential run. A frame that was never submitted is
+    processed in line; an out-of-order call raises (it would give other results)."""
+
+    GUARDED = ("process", "reset", "submit", "close")
+
+    def __init__(self, tracker):
+        self.tracker = tracker
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-frontend")
+        self._jobs: deque = deque()
+        self._lock = threading.Lock()
+
+    def __getattr__(self, name):            # params, camera, detect, ... of the real tracker
+        return getattr(self.tracker, name)
+
+    def submit(self, frame: Frame) -> None:
+        with self._lock:
+            self._jobs.append((frame.image, frame.t_s, self._pool.submit(self.tracker.process, frame.image, frame.t_s)))
+
+    def process(self, gray: np.ndarray, t_s: float, masked_rows: np.ndarray | None = None):
+        with self._lock:
+            job = self._jobs.popleft() if self._jobs else None
+        if job is None:
+            return self.tracker.process(gray, t_s, masked_rows)
+        image, t_job, fut = job
+        if image is not gray or t_job != t_s or masked_rows is not None:
+            raise RuntimeError("PipelinedTracker: frames out of capture order")
+        return fut.result()
+
+    def reset(self) -> None:
+        raise RuntimeError("PipelinedTracker: reset during a pipelined run")
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+PIPELINE_SWITCH_INTERVAL_S = 0.0005   # ours: a worker back from OpenCV waits at most this for the GIL
 
 
 def timeout_for(straight_m: float, speed_mps: float, mission_timeout_s: float | None, cfg_timeout_s: float,
@@ -200,42 +259,57 @@ def run_simulation(loop: ClosedLoop, vehicle: SimVehicleLike, camera: SimCameraL
     timeout = t0_s + settings.timeout_s
     history = PoseBuffer(TRUE_HISTORY_S)          # the true pose, for captures between physics steps
     truth = truth or TruePose(vehicle)
-    while True:
-        st = vehicle.state
-        true_pose = truth.update()
-        history.add(true_pose)
-        frames = camera.poll(t, history.attitude_position_at)
-        if mocap is not None:
-            m = mocap.poll(t)
-            if m is not None and m.t_s > last_mocap_t:
-                last_mocap_t = m.t_s
-                pending_mocap.append(m)
-        if t + 1e-12 >= next_veh:
-            z = float(st.position_m[2]) + float(rng.normal(0.0, settings.height_noise_m))
-            pending_veh.append(Pose(t, np.array([math.nan, math.nan, z]), true_pose.quat_xyzw))
-            next_veh += veh_period
-        for frame in frames:
-            handle(loop.step(t, frame, pending_mocap, pending_veh, pose_true=true_pose))
-            pending_mocap, pending_veh = [], []
-            last_step = t
-        if not frames and t - last_step >= settings.camera_period_s - 1e-9:
-            handle(loop.step(t, None, pending_mocap, pending_veh, pose_true=true_pose))
-            pending_mocap, pending_veh = [], []
-            last_step = t
-        if last_rec is not None:
-            if last_rec.supervisor_state not in AIRBORNE:
-                end_reason = loop.supervisor.reason or last_rec.supervisor_state.lower()
+    tracker = loop.tracker
+    piped = None
+    if settings.pipeline and hasattr(camera, "start_pipeline"):
+        piped = PipelinedTracker(tracker)
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch, PIPELINE_SWITCH_INTERVAL_S))
+        loop.tracker = piped
+        camera.start_pipeline(piped.submit)
+    try:
+        while True:
+            st = vehicle.state
+            true_pose = truth.update()
+            history.add(true_pose)
+            frames = camera.poll(t, history.attitude_position_at)
+            if mocap is not None:
+                m = mocap.poll(t)
+                if m is not None and m.t_s > last_mocap_t:
+                    last_mocap_t = m.t_s
+                    pending_mocap.append(m)
+            if t + 1e-12 >= next_veh:
+                z = float(st.position_m[2]) + float(rng.normal(0.0, settings.height_noise_m))
+                pending_veh.append(Pose(t, np.array([math.nan, math.nan, z]), true_pose.quat_xyzw))
+                next_veh += veh_period
+            for frame in frames:
+                handle(loop.step(t, frame, pending_mocap, pending_veh, pose_true=true_pose))
+                pending_mocap, pending_veh = [], []
+                last_step = t
+            if not frames and t - last_step >= settings.camera_period_s - 1e-9:
+                handle(loop.step(t, None, pending_mocap, pending_veh, pose_true=true_pose))
+                pending_mocap, pending_veh = [], []
+                last_step = t
+            if last_rec is not None:
+                if last_rec.supervisor_state not in AIRBORNE:
+                    end_reason = loop.supervisor.reason or last_rec.supervisor_state.lower()
+                    break
+                if settings.stop_on_stall and stalls:
+                    end_reason = "stalled"
+                    break
+            if t >= timeout:
                 break
-            if settings.stop_on_stall and stalls:
-                end_reason = "stalled"
-                break
-        if t >= timeout:
-            break
-        vehicle.step(dt)
-        t += dt
-        xy = np.asarray(vehicle.state.position_m[:2], float)
-        path_len += float(np.hypot(*(xy - prev_xy)))
-        prev_xy = xy
+            vehicle.step(dt)
+            t += dt
+            xy = np.asarray(vehicle.state.position_m[:2], float)
+            path_len += float(np.hypot(*(xy - prev_xy)))
+            prev_xy = xy
+    finally:
+        if piped is not None:
+            camera.stop_pipeline()
+            piped.close()
+            loop.tracker = tracker
+            sys.setswitchinterval(switch)
 
     st = vehicle.state
     true_xy = np.asarray(st.position_m[:2], float)

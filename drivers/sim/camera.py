@@ -45,6 +45,8 @@ at a past time (`groundstation.timebuffer.PoseBuffer.attitude_position_at` is on
 Lower level: `render(R, p)` (one noisy image now), `render_clean(R, p)` (no noise, no
 faults), `capture(t_s, R, p)` (one capture at your own time, queued) and `deliverable(t_s)`.
 `next_event_s` tells an event-driven runner when something next happens.
+`start_pipeline(on_frame)` renders on a worker thread, frame k+1 while the caller works on
+frame k, bit-identical to rendering in line (the batch simulator uses it; `stop_pipeline`).
 `SimCameraSource` wraps it as an `interfaces.CameraSource` in real time (mock mode).
 """
 from __future__ import annotations
@@ -52,6 +54,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Callable
 
@@ -115,6 +118,16 @@ class SimCameraParams:
             luma_bandwidth_hz=sc["luma_bandwidth_mhz"] * 1e6, chroma_bandwidth_hz=sc["chroma_bandwidth_mhz"] * 1e6)
 
 
+@dataclass(frozen=True)
+class _Capture:
+    """One planned capture: what `_plan` drew for it on the caller's thread."""
+    seq: int
+    t_s: float
+    t_deliver_s: float
+    active: dict
+    frozen: bool
+
+
 def _gaussian_lut(sigma: float) -> np.ndarray:
     """uint8 uniform byte -> int16 Gaussian sample (inverse CDF at the byte's bin centre)."""
     out = np.zeros(256, np.int16)
@@ -167,9 +180,12 @@ class SimCamera:
         self._faults: list[Fault] = list(self.params.faults)
         self._k = 0                                   # next capture index on the grid
         self._seq = 0
-        self._queue: deque[tuple[float, Frame]] = deque()
+        self._queue: deque[tuple[float, Frame | Future]] = deque()
         self._last_delivery_s = -math.inf
         self._last_image: np.ndarray | None = None      # the frame delivered last (for repeats)
+        self._have_image = False                         # a frame was made (a repeat is possible)
+        self._pool: ThreadPoolExecutor | None = None     # render worker while pipelined
+        self._on_frame: Callable[[Frame], None] | None = None
 
     # ---- geometry ------------------------------------------------------------------------
     def _normalised_rays(self) -> np.ndarray:
@@ -351,10 +367,9 @@ class SimCamera:
         j = float(np.clip(self._latency_rng.standard_normal(), -3.0, 3.0)) * p.latency_jitter_s
         return max(0.0, p.latency_s + j)
 
-    def capture(self, t_s: float, R_world_from_body: np.ndarray, position_m: np.ndarray,
-                exposure_start: tuple[np.ndarray, np.ndarray] | None = None) -> Frame | None:
-        """Capture one frame at time t_s (faults apply) and queue it for delivery.
-        Returns the frame, or None in a dropout (the sequence number is used up anyway)."""
+    def _plan(self, t_s: float) -> _Capture | None:
+        """The draws of one capture, in capture order on the caller's thread (sequence number,
+        latency, dropout, repeat): None in a dropout."""
         seq = self._seq
         self._seq += 1
         t_deliver = max(t_s + self._latency(), self._last_delivery_s)
@@ -362,23 +377,69 @@ class SimCamera:
         if "dropout" in active and self._fault_rng.random() < active["dropout"]:
             self.last_truth = Truth(("dropout",), True)
             return None
-        if "frozen" in active and self._last_image is not None and self._fault_rng.random() < active["frozen"]:
-            img = self._last_image.copy()
-            self.last_truth = Truth(("frozen",), True)
-        else:
-            img, self.last_truth = self._link.transmit(self.render(R_world_from_body, position_m, exposure_start),
-                                                       active)
-        self._last_image = img
-        frame = Frame(image=img, t_s=t_s if self.params.stamp == "capture" else t_deliver, seq=seq)
+        frozen = bool("frozen" in active and self._have_image and self._fault_rng.random() < active["frozen"])
+        self._have_image = True
         self._last_delivery_s = t_deliver
-        self._queue.append((t_deliver, frame))
+        return _Capture(seq, t_s, t_deliver, active, frozen)
+
+    def _produce(self, c: _Capture, R_world_from_body: np.ndarray, position_m: np.ndarray,
+                 exposure_start: tuple[np.ndarray, np.ndarray] | None) -> Frame:
+        """The picture of a planned capture (render, noise, link): on the render thread when
+        pipelined, in capture order either way (the noise and link draws follow it)."""
+        if c.frozen:
+            img, truth = self._last_image.copy(), Truth(("frozen",), True)
+        else:
+            img, truth = self._link.transmit(self.render(R_world_from_body, position_m, exposure_start), c.active)
+        self._last_image, self.last_truth = img, truth
+        frame = Frame(image=img, t_s=c.t_s if self.params.stamp == "capture" else c.t_deliver_s, seq=c.seq)
+        if self._on_frame is not None:
+            self._on_frame(frame)
         return frame
+
+    def capture(self, t_s: float, R_world_from_body: np.ndarray, position_m: np.ndarray,
+                exposure_start: tuple[np.ndarray, np.ndarray] | None = None) -> Frame | None:
+        """Capture one frame at time t_s (faults apply) and queue it for delivery.
+        Returns the frame, or None in a dropout (the sequence number is used up anyway).
+        While pipelined it waits for the render (use `poll` to render ahead)."""
+        c = self._plan(t_s)
+        if c is None:
+            return None
+        if self._pool is not None:
+            fut = self._pool.submit(self._produce, c, R_world_from_body, position_m, exposure_start)
+            self._queue.append((c.t_deliver_s, fut))
+            return fut.result()
+        frame = self._produce(c, R_world_from_body, position_m, exposure_start)
+        self._queue.append((c.t_deliver_s, frame))
+        return frame
+
+    # ---- pipelining ------------------------------------------------------------------------
+    def start_pipeline(self, on_frame: Callable[[Frame], None] | None = None) -> None:
+        """Render on one worker thread from now on: `poll` plans each capture (its random draws,
+        in order) and hands the picture to the worker, which renders frame k+1 while the caller
+        processes frame k (OpenCV releases the GIL); `deliverable` waits for a frame only when
+        it is due, ~150 ms of simulated time later. Every frame is bit-identical to an
+        unpipelined run for the seed: one worker keeps the capture order of every draw.
+        `on_frame(frame)` is called on the worker as each frame is rendered, in capture order
+        (a batch runner starts the frame's front end there). `last_truth` then belongs to the
+        worker (read it after `stop_pipeline`)."""
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-camera")
+        self._on_frame = on_frame
+
+    def stop_pipeline(self) -> None:
+        """Back to rendering on the caller's thread; frames already planned are finished first."""
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=True)
+            self._queue = deque((t, item.result() if isinstance(item, Future) else item) for t, item in self._queue)
+        self._on_frame = None
 
     def deliverable(self, t_s: float) -> list[Frame]:
         """Frames whose delivery time has come by t_s, oldest first (removed from the queue)."""
         out = []
         while self._queue and self._queue[0][0] <= t_s + 1e-9:
-            out.append(self._queue.popleft()[1])
+            item = self._queue.popleft()[1]
+            out.append(item.result() if isinstance(item, Future) else item)
         return out
 
     def poll(self, t_s: float, state_at: StateAt) -> list[Frame]:
@@ -389,7 +450,12 @@ class SimCamera:
             R, p = state_at(t_cap)
             start = state_at(t_cap - self.params.exposure_s) if self.params.exposure_s > 0 else None
             self._seq = self._k
-            self.capture(t_cap, R, p, start)
+            if self._pool is None:
+                self.capture(t_cap, R, p, start)
+            else:
+                c = self._plan(t_cap)
+                if c is not None:
+                    self._queue.append((c.t_deliver_s, self._pool.submit(self._produce, c, R, p, start)))
             self._k += 1
         return self.deliverable(t_s)
 

@@ -9,6 +9,7 @@ discovered as a subcommand. It imports no subcommand module, so no circle can fo
     world, mission = load_scenario(world_yaml, mission_yaml)     # checked against each other
     result, world, mission = run_one(Scenario(cfg, world_yaml, mission_yaml, "mocap"), seed)
     results = run_trials(scenario, seeds, jobs)                  # seed order, whatever jobs is
+    results = run_trials(scenario, seeds, cluster="tcp://host:8786")   # on a Dask scheduler
     summary = write_outputs(out_dir, results, world, mission, cfg, title)
 """
 from __future__ import annotations
@@ -16,7 +17,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -85,7 +85,8 @@ def run_one(sc: Scenario, seed: int, observers=()):
     settings = SimSettings(dt_s=sim["dt_s"], timeout_s=timeout_s,
                            vehicle_rate_hz=sim["vehicle_rate_hz"], height_noise_m=sim["height_noise_m"],
                            reach_tolerance_m=sim["reach_tolerance_m"], stop_on_stall=sim["stop_on_stall"],
-                           camera_period_s=1.0 / camera.params.rate_hz, seed=seed)
+                           camera_period_s=1.0 / camera.params.rate_hz, seed=seed,
+                           pipeline=sim["pipeline"])
     try:
         result = run_simulation(loop, vehicle, camera, mocap, settings, (x, y), truth=truth)
     finally:
@@ -101,21 +102,33 @@ def run_in_worker(sc: Scenario, seed: int):
     return result
 
 
-def run_trials(sc: Scenario, seeds: list[int], jobs: int = 1, observers_for_first=()):
-    """Results in seed order (deterministic whatever `jobs` is)."""
+def run_here(sc: Scenario, seed: int):
+    """`run_one` in this process; the result only."""
+    return run_one(sc, seed)[0]
+
+
+def absolute(sc: Scenario) -> Scenario:
+    """The scenario with absolute file paths (for workers with another working directory)."""
+    return Scenario(sc.cfg, str(Path(sc.world_path).resolve()), str(Path(sc.mission_path).resolve()), sc.state)
+
+
+def run_trials(sc: Scenario, seeds: list[int], jobs: int = 1, observers_for_first=(), cluster: str | None = None):
+    """Results in seed order (deterministic whatever `jobs` or the executor is). The first
+    trial runs in this process when it has observers (a viewer); the others in `jobs` local
+    processes, or on the Dask scheduler at `cluster` (cli/_executors.py)."""
+    from groundstation.cli._executors import execute
+
     results = [None] * len(seeds)
-    first, rest = (0, seeds[0]), list(enumerate(seeds))[1:]
-    if jobs > 1 and len(seeds) > 1 and not observers_for_first:
-        import multiprocessing as mp
-        # spawn, not fork: a forked child hangs in OpenCV's thread pool once the parent used it.
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
-            futs = {i: ex.submit(run_in_worker, sc, s) for i, s in enumerate(seeds)}
-            for i, f in futs.items():
-                results[i] = f.result()
-        return results
-    results[0] = run_one(sc, first[1], observers_for_first)[0]
-    for i, s in rest:
-        results[i] = run_one(sc, s)[0]
+    todo = list(range(len(seeds)))
+    if observers_for_first:
+        results[0] = run_one(sc, seeds[0], observers_for_first)[0]
+        todo = todo[1:]
+    remote = bool(cluster) or (jobs > 1 and len(todo) > 1)
+    fn, scenario = (run_in_worker, absolute(sc)) if remote else (run_here, sc)
+    for k, result in execute([(fn, (scenario, seeds[i])) for i in todo], jobs, cluster):
+        if isinstance(result, BaseException):
+            raise result
+        results[todo[k]] = result
     return results
 
 

@@ -51,6 +51,8 @@ def add_arguments(p) -> None:
                    help="live Rerun viewer for the first trial (default viz.viewer, else none)")
     p.add_argument("--rrd", help="also record the first trial to this .rrd file")
     p.add_argument("--jobs", type=int, default=1, help="trials run in parallel processes (default 1)")
+    p.add_argument("--cluster", metavar="tcp://HOST:PORT",
+                   help="run the trials on this Dask scheduler instead of local processes")
     p.add_argument("--study-trials", type=int, default=15, help="with --study: trials per passive/active cell")
 
 
@@ -78,6 +80,9 @@ def check_options(args) -> None:
             raise UsageError(f"{flag}: expected an integer in [{lo}, {hi}], got {value}")
     if args.lam is not None and not (math.isfinite(args.lam) and 0.0 <= args.lam <= 1.0):
         raise UsageError(f"--lambda: expected a value in [0, 1], got {args.lam}")
+    if args.cluster is not None:
+        from groundstation.cli._executors import check_cluster_address
+        check_cluster_address(args.cluster)
 
 
 def write_outputs_or_fallback(out: Path, results, world, mission, cfg: dict, title: str) -> tuple[Path, str | None]:
@@ -110,7 +115,7 @@ def run(args) -> int:
     sc = Scenario(cfg, args.world, args.mission, args.state)
     observers = _observers(args, cfg, world, mission)
     seeds = [args.seed + i for i in range(args.trials)]
-    results = run_trials(sc, seeds, min(args.jobs, os.cpu_count() or 1), observers)
+    results = run_trials(sc, seeds, min(args.jobs, os.cpu_count() or 1), observers, cluster=args.cluster)
     title = f"{world.name}: {mode_name(args)}, state {args.state}, {args.trials} trial(s) from seed {args.seed}"
     written, write_error = write_outputs_or_fallback(out, results, world, mission, cfg, title)
     for r in results:
