@@ -41,7 +41,13 @@ def test_every_path_present_and_one_row_per_frame(recorded):
     _, data, recs = recorded
     missing = [p for p in ISSUE_PATHS if p not in data]
     assert not missing, missing
-    assert any(p.startswith("metrics/latency_ms/") for p in data)
+    names = data["metrics/latency_ms"]["static"][-1].column("SeriesLines:names").to_pylist()[0]
+    assert {"frontend", "detect", "track", "ransac", "apf", "step", "viz"} <= set(names)
+    lat = column_by_frame(data["metrics/latency_ms"], "Scalars:scalars")
+    assert all(len(v) == len(names) for v in list(lat.values())[1:])
+    r = recs[5]                                     # one call a frame: every stage, in the named order
+    np.testing.assert_allclose(lat[5][names.index("detect")], r.frontend.times_ms["detect"], rtol=1e-6)
+    np.testing.assert_allclose(lat[5][names.index("apf")], r.nav.times_ms["apf"], rtol=1e-6)
     for p in PER_FRAME:
         frames = sorted(f for rb in data[p]["temporal"] for f in rb.column("frame").to_pylist())
         assert frames == list(range(len(recs))), p
@@ -81,16 +87,16 @@ def test_feature_colours_follow_the_charges(recorded, cfg):
 def test_arrows_equal_the_navigator_output(recorded, cfg):
     _, data, recs = recorded
     s = cfg["viz"]["arrow_scale_px"]
-    cmd = column_by_frame(data["world/drone/camera/velocity/cmd"], "Arrows2D:vectors")
-    goal = column_by_frame(data["world/drone/camera/velocity/goal"], "Arrows2D:vectors")
-    feat = column_by_frame(data["world/drone/camera/velocity/feature"], "Arrows2D:vectors")
+    vel = column_by_frame(data["world/drone/camera/velocity"], "Arrows2D:vectors")     # goal, feature, cmd
     cmd3 = column_by_frame(data["world/drone/cmd_vel"], "Arrows3D:vectors")
-    origin = data["world/drone/camera/velocity/cmd"]["static"][0].column("Arrows2D:origins").to_pylist()[0]
-    np.testing.assert_allclose(origin[0], recs[0].nav.center_px, atol=1e-4)
+    static = data["world/drone/camera/velocity"]["static"][0]
+    origins = static.column("Arrows2D:origins").to_pylist()[0]
+    assert static.column("Arrows2D:labels").to_pylist()[0] == ["v_g", "v_f", "v"]
+    np.testing.assert_allclose(origins, [recs[0].nav.center_px] * 3, atol=1e-4)
     for r in recs[3::9]:
-        np.testing.assert_allclose(cmd[r.frame_index][0], r.nav.v_img * s, atol=1e-3)
-        np.testing.assert_allclose(goal[r.frame_index][0], r.nav.goal_dir_img * s, atol=1e-3)
-        np.testing.assert_allclose(feat[r.frame_index][0], r.nav.v_f_filtered_img * s, atol=1e-3)
+        np.testing.assert_allclose(vel[r.frame_index][2], r.nav.v_img * s, atol=1e-3)
+        np.testing.assert_allclose(vel[r.frame_index][0], r.nav.goal_dir_img * s, atol=1e-3)
+        np.testing.assert_allclose(vel[r.frame_index][1], r.nav.v_f_filtered_img * s, atol=1e-3)
         np.testing.assert_allclose(cmd3[r.frame_index][0][:2], r.nav.v_cmd_body_mps, atol=1e-5)
 
 

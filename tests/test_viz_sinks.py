@@ -166,7 +166,7 @@ def test_simulated_run_recorded_with_rrd(short_mission, tmp_path, cfg):
     dropped = max(column_by_frame(data["metrics/viz_dropped"], "Scalars:scalars").values())[0]
     assert dropped <= 0.05 * len(rows)
     for p in ("world/drone/camera/image", "world/drone/camera/features", "world/drone/camera/field",
-              "world/drone/camera/velocity/cmd"):
+              "world/drone/camera/velocity"):
         frames = [f for rb in data[p]["temporal"] for f in rb.column("frame").to_pylist()]
         assert len(frames) == len(set(frames)), p                       # one row per frame
         assert len(frames) + dropped >= len(rows), p                    # every processed frame
@@ -175,8 +175,9 @@ def test_simulated_run_recorded_with_rrd(short_mission, tmp_path, cfg):
     theta = math.radians(cfg["apf"]["theta_cs_hat_deg"])
     pos = column_by_frame(data["world/drone/camera/features"], "Points2D:positions")
     col = column_by_frame(data["world/drone/camera/features"], "Points2D:colors")
-    goal = column_by_frame(data["world/drone/camera/velocity/goal"], "Arrows2D:vectors")
-    cmd = column_by_frame(data["world/drone/camera/velocity/cmd"], "Arrows2D:vectors")
+    vel = column_by_frame(data["world/drone/camera/velocity"], "Arrows2D:vectors")     # goal, feature, cmd
+    goal = {f: v[0:1] for f, v in vel.items()}
+    cmd = {f: v[2:3] for f, v in vel.items()}
     n = 0
     for f in list(pos)[::10]:
         p = np.asarray(pos[f], float).reshape(-1, 2)
@@ -189,9 +190,9 @@ def test_simulated_run_recorded_with_rrd(short_mission, tmp_path, cfg):
     # the command arrow is the navigator's v; mapped to the body frame it points where the sent
     # command points (sampled FLYING frames with a real command)
     by_t = {round(float(r["frame_t_s"]), 3): r for r in rows}
-    times = column_by_frame(data["world/drone/camera/velocity/cmd"], "Arrows2D:vectors")
+    times = cmd
     t_of = {}
-    for rb in data["world/drone/camera/velocity/cmd"]["temporal"]:
+    for rb in data["world/drone/camera/velocity"]["temporal"]:
         ns = rb.column("capture_time").to_numpy().astype("timedelta64[ns]").astype(np.int64)
         for fr, t in zip(rb.column("frame").to_pylist(), ns):
             t_of[fr] = t / 1e9

@@ -24,14 +24,12 @@ REPO = Path(__file__).resolve().parent.parent
 ISSUE_PATHS = [
     "world", "world/floor", "world/waypoints", "world/trajectory", "world/drone", "world/drone/camera",
     "world/drone/camera/image", "world/drone/camera/features", "world/drone/camera/charge",
-    "world/drone/camera/field", "world/drone/camera/zones", "world/drone/camera/velocity/goal",
-    "world/drone/camera/velocity/feature", "world/drone/camera/velocity/cmd",
-    "metrics/lambda", "metrics/inliers", "metrics/tracked", "metrics/battery_v", "metrics/link_quality",
+    "world/drone/camera/field", "world/drone/camera/zones", "world/drone/camera/velocity",
+    "metrics/lambda", "metrics/latency_ms", "metrics/inliers", "metrics/tracked", "metrics/battery_v", "metrics/link_quality",
     "metrics/mocap_hz", "log"]
 PER_FRAME = ["world/drone", "world/drone/camera/image", "world/drone/camera/features",
-             "world/drone/camera/field", "world/drone/camera/zones", "world/drone/camera/velocity/goal",
-             "world/drone/camera/velocity/feature", "world/drone/camera/velocity/cmd",
-             "metrics/inliers", "metrics/tracked"]
+             "world/drone/camera/field", "world/drone/camera/zones", "world/drone/camera/velocity",
+             "metrics/inliers", "metrics/tracked", "metrics/latency_ms"]
 
 
 def free_port() -> int:

@@ -22,19 +22,17 @@ OUTLIERS = f"{CAMERA}/outliers"
 CHARGE = f"{CAMERA}/charge"
 FIELD = f"{CAMERA}/field"
 ZONES = f"{CAMERA}/zones"
-VELOCITY = f"{CAMERA}/velocity"
-VEL_GOAL = f"{VELOCITY}/goal"
-VEL_FEATURE = f"{VELOCITY}/feature"
-VEL_CMD = f"{VELOCITY}/cmd"
+VELOCITY = f"{CAMERA}/velocity"      # one Arrows2D: v_g, v_f, v (VELOCITY_ARROWS order) at p_c
+VELOCITY_ARROWS = ("goal", "feature", "cmd")
 OVERLAY = f"{CAMERA}/overlay"
 SEGMENT = f"{OVERLAY}/segment"
 CIRCLES = f"{OVERLAY}/circles"
 LOG = "log"
 METRICS = "metrics"
-LATENCY = f"{METRICS}/latency_ms"
+LATENCY = f"{METRICS}/latency_ms"    # one Scalars: a series per stage, in the order they first came
 
-# Scalars with a fixed name under METRICS: key -> (line colour, label). Health keys and latency
-# stages add `metrics/<key>` and `metrics/latency_ms/<stage>` as they appear.
+# Scalars with a fixed name under METRICS: key -> (line colour, label). Health keys add
+# `metrics/<key>` as they appear; latency stages are series of the one LATENCY entity.
 SERIES = {
     "lambda": ((230, 160, 40), "λ"),
     "inliers": ((80, 160, 255), "inliers N_f"),

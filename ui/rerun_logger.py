@@ -11,7 +11,7 @@ thread that runs this off the control loop is `ui/observer.py`. Nothing here own
 | charge map (Fig. 5b)      | charge: q a feature would get at each cell        | apf.charges   |
 | field map F_j (Fig. 5c)   | field: direction of the unnormalised force        | apf.field_map |
 | zones                     | zones: goal-friendly (F.v_g > 0) / feature-friendly | apf.field_map |
-| v̂_g, v_f, v at p_c        | velocity/goal, velocity/feature, velocity/cmd     | nav           |
+| v̂_g, v_f, v at p_c        | velocity (3 arrows, in that order)                | nav           |
 | θ̂_cs segment, r, r+s      | overlay/segment, overlay/circles                  | cfg apf       |
 
 Arrow lengths on the image are `arrow_scale_px` per unit: v̂_g is a unit vector, the feature
@@ -115,9 +115,8 @@ def log_scene(r, p: VizParams, cam: CameraModel, field_grid_px: np.ndarray, floo
     r.log(E.FIELD, rr.Arrows2D.from_fields(origins=field_grid_px, radii=1.0), static=True)
     r.log(E.FEATURES, rr.Points2D.from_fields(radii=4.0), static=True)
     r.log(E.OUTLIERS, rr.Points2D.from_fields(radii=2.0, colors=[O.OUTLIER_RGB]), static=True)
-    for path, rgb, label in ((E.VEL_GOAL, O.GOAL_RGB, "v_g"), (E.VEL_FEATURE, O.FEATURE_RGB, "v_f"),
-                             (E.VEL_CMD, O.CMD_RGB, "v")):
-        r.log(path, rr.Arrows2D.from_fields(origins=[center], colors=[rgb], radii=2.5, labels=[label]), static=True)
+    r.log(E.VELOCITY, rr.Arrows2D.from_fields(origins=[center] * 3, colors=[O.GOAL_RGB, O.FEATURE_RGB, O.CMD_RGB],
+                                              radii=2.5, labels=["v_g", "v_f", "v"]), static=True)
     r.log(E.CMD_VEL, rr.Arrows3D.from_fields(colors=[O.CMD_RGB], radii=0.01), static=True)
     # The body: axes (x red forward, y green left, z blue up) and a Crazyflie-sized box.
     r.log(E.DRONE, rr.TransformAxes3D(0.25), static=True)
@@ -172,6 +171,7 @@ class RerunLogger:
         self._last_status = None
         self._opposed_logged_t = -math.inf
         self._last_tracked = None
+        self._stages: list[str] = []      # latency series, in their order on the LATENCY entity
         self.dropped = 0          # set by the observer, logged as metrics/viz_dropped
         self._dropped_logged = -1
         self.last_log_ms = float("nan")
@@ -212,7 +212,7 @@ class RerunLogger:
                 img = cv2.resize(img, None, fx=p.image_scale, fy=p.image_scale, interpolation=cv2.INTER_AREA)
             ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, p.jpeg_quality])
             if ok:
-                r.log(E.IMAGE, rr.EncodedImage.from_fields(blob=jpg.tobytes()))
+                r.log(E.IMAGE, rr.EncodedImage.from_fields(blob=jpg.reshape(-1)))
 
         # features coloured by charge (no navigation step: all neutral); rejected tracks grey
         if nav is not None:
@@ -239,14 +239,12 @@ class RerunLogger:
                                              colors=[O.SEGMENT_RGBA], radii=1.0, labels=["θ̂_cs neutral"]))
             self._goal_logged = g.copy()
 
-        # the three velocities at p_c (origins, colours and labels are static)
-        s = p.arrow_scale_px
-        zero = np.zeros(2)
-        r.log(E.VEL_GOAL, rr.Arrows2D.from_fields(vectors=[g * s]))
-        r.log(E.VEL_FEATURE, rr.Arrows2D.from_fields(
-            vectors=[(np.asarray(nav.v_f_filtered_img, float) if nav is not None else zero) * s]))
-        r.log(E.VEL_CMD, rr.Arrows2D.from_fields(
-            vectors=[(np.asarray(nav.v_img, float) if nav is not None else zero) * s]))
+        # the three velocities at p_c, one entity (origins, colours and labels are static)
+        vel = np.zeros((3, 2))
+        vel[0] = g
+        if nav is not None:
+            vel[1], vel[2] = nav.v_f_filtered_img, nav.v_img
+        r.log(E.VELOCITY, rr.Arrows2D.from_fields(vectors=vel * p.arrow_scale_px))
 
     def _log_pose(self, rec: LoopRecord) -> None:
         r = self.rec
@@ -311,11 +309,28 @@ class RerunLogger:
             stages.update(nav.times_ms)
         stages["step"] = rec.step_ms
         stages["viz"] = self.last_log_ms
-        for stage, ms in stages.items():
-            self._scalar(f"{E.LATENCY}/{E.metric_name(stage)}", ms)
+        self._log_latency(stages)
         for key, value in (rec.health or {}).items():
             if isinstance(value, (int, float)) and not isinstance(value, bool):
                 self._scalar(E.metric(E.metric_name(key)), value)
+
+    def _log_latency(self, stages: dict) -> None:
+        """Every stage's latency [ms] in one call: a series per stage of the LATENCY entity, in
+        the order of `self._stages` (named by a static SeriesLines, re-sent when a stage first
+        appears); a stage this record lacks shows 0 (it did not run)."""
+        new = [k for k in stages if k not in self._stages]
+        if new:
+            self._stages += new
+            self.rec.log(E.LATENCY, rr.SeriesLines(names=[E.metric_name(k) for k in self._stages],
+                                                   widths=[1.5] * len(self._stages)), static=True)
+        vals = np.zeros(len(self._stages))
+        for i, k in enumerate(self._stages):
+            try:
+                v = float(stages.get(k, 0.0))
+            except (TypeError, ValueError):
+                v = 0.0
+            vals[i] = v if math.isfinite(v) else 0.0
+        self.rec.log(E.LATENCY, rr.Scalars.from_fields(scalars=vals))
 
     def _log_text(self, rec: LoopRecord, with_frame: bool = True) -> None:
         lines: list[tuple[str, str]] = []
