@@ -6,7 +6,8 @@ pure core. A subcommand module defines `NAME`, `HELP`, `add_arguments(parser)` a
 `run(args) -> int`; modules are discovered, so adding a subcommand touches no other file.
 Modules with a leading underscore are shared by subcommands and never discovered: `_runs`
 (simulated runs, trials, outputs), `_modes` (--passive / --lambda / --autotune), `_outputs`
-(output paths checked before work), `_signals` (SIGTERM / SIGHUP as Ctrl-C), `_study`.
+(output paths checked before work), `_signals` (SIGTERM / SIGHUP as Ctrl-C), `_study`,
+`_sweep` and `_sweep_spec` (groundstation sweep), `_executors` (where runs execute).
 
 What reaches the user's terminal (the traceback policy):
 - a mistake the user can fix (bad option, configuration, missing file, bad URI: `UsageError`,
