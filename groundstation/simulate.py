@@ -14,9 +14,9 @@ Per physics step of `dt_s` (simulated time t):
           period has passed without one (so watchdogs see a dead camera);
   vehicle the record's command (hover setpoint; None = motors off), then `step(dt_s)`.
 Pipelined (`SimSettings.pipeline`, `sim.pipeline`): the camera renders each capture on a worker
-thread and a second worker runs the front end on it as soon as it is rendered, so frame k+1
-is rendered and its corners tracked while this thread steps the physics and the rest of the
-loop for frame k. Nothing waits on a result before the loop needs it: a frame is delivered
+thread and two more run the front end on it as soon as it is rendered (one detects its
+corners, the other tracks the previous frame's into it), so frame k+1 is rendered and
+processed while this thread steps the physics and the rest of the loop for frame k. Nothing waits on a result before the loop needs it: a frame is delivered
 ~150 ms (4-5 frames) after its capture, and the front end of frame k+1 needs only frame k's
 (`PipelinedTracker`). OpenCV releases the GIL, so the threads use both cores. The results are
 bit-identical to a run without it: every random draw and every front-end call happens in the
@@ -127,18 +127,20 @@ class TruePose:
 class PipelinedTracker:
     """Stands in for `loop.tracker` (a `vision.FeatureTracker`) during a pipelined run.
 
-    `submit(frame)` (the camera's render worker calls it, in capture order) queues the frame's
-    front end on one worker thread; `process(image, t_s)`, the loop's call, returns that
-    frame's result, waiting only if the worker is not done yet. The worker processes the
-    frames in the order the loop will see them (the camera delivers first in, first out), so
-    each call sees the tracker state of a sequential run. A frame that was never submitted is
-    processed in line; an out-of-order call raises (it would give other results)."""
-
-    GUARDED = ("process", "reset", "submit", "close")
+    `submit(frame)` (the camera's render worker calls it, in capture order) starts the frame's
+    front end on two worker threads: one detects the frame's corners (`detect`, which needs
+    only this frame), the other tracks the previous frame's corners into it and keeps the
+    RANSAC inliers (`process`, handed the detection when it needs it), so detection and tracking
+    of a frame overlap. `process(image, t_s)`, the loop's call, returns that frame's result,
+    waiting only if the workers are not done yet. Each worker takes the frames in the order
+    the loop will see them (the camera delivers first in, first out), so every call sees the
+    tracker state of a sequential run. A frame that was never submitted is processed in line;
+    an out-of-order call raises (it would give other results)."""
 
     def __init__(self, tracker):
         self.tracker = tracker
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-frontend")
+        self._detect = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-detect")
+        self._track = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-frontend")
         self._jobs: deque = deque()
         self._lock = threading.Lock()
 
@@ -146,8 +148,10 @@ class PipelinedTracker:
         return getattr(self.tracker, name)
 
     def submit(self, frame: Frame) -> None:
+        corners = self._detect.submit(self.tracker.detect, frame.image)
+        fut = self._track.submit(self.tracker.process, frame.image, frame.t_s, None, corners.result)
         with self._lock:
-            self._jobs.append((frame.image, frame.t_s, self._pool.submit(self.tracker.process, frame.image, frame.t_s)))
+            self._jobs.append((frame.image, frame.t_s, fut))
 
     def process(self, gray: np.ndarray, t_s: float, masked_rows: np.ndarray | None = None):
         with self._lock:
@@ -163,7 +167,8 @@ class PipelinedTracker:
         raise RuntimeError("PipelinedTracker: reset during a pipelined run")
 
     def close(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._track.shutdown(wait=True, cancel_futures=True)
+        self._detect.shutdown(wait=True, cancel_futures=True)
 
 
 PIPELINE_SWITCH_INTERVAL_S = 0.0005   # ours: a worker back from OpenCV waits at most this for the GIL

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -106,10 +107,13 @@ class FeatureTracker:
         none in `masked_rows` (optional (H,) bool)."""
         return self._corners.detect(gray, masked_rows)[0]
 
-    def process(self, gray: np.ndarray, t_s: float, masked_rows: np.ndarray | None = None) -> FrontendResult:
+    def process(self, gray: np.ndarray, t_s: float, masked_rows: np.ndarray | None = None,
+                detected: Callable[[], np.ndarray] | None = None) -> FrontendResult:
         """Track the previous frame's corners into `gray`, keep RANSAC inliers, detect anew.
         `masked_rows` (optional (H,) bool, the signal gate's): rows hit by interference; no
-        corner is detected there and tracks that land there are dropped."""
+        corner is detected there and tracks that land there are dropped. `detected`: a callable
+        giving `detect(gray, masked_rows)` of this frame computed elsewhere (the batch simulator
+        runs the detection on another thread while this one tracks): the same result."""
         p = self.params
         clock = time.perf_counter
         t_start = clock()
@@ -140,7 +144,7 @@ class FeatureTracker:
                 ms["undistort"], ms["ransac"] = (t1 - t0) * 1e3, (clock() - t1) * 1e3
                 inl0, inl1, out1 = u0[m], u1[m], u1[~m]
         t0 = clock()
-        self._prev_pts = self.detect(gray, masked_rows)
+        self._prev_pts = self.detect(gray, masked_rows) if detected is None else detected()
         self._prev_gray = gray
         t_end = clock()
         ms["detect"] = (t_end - t0) * 1e3
