@@ -1,10 +1,14 @@
 """`groundstation sim --study paper --out DIR`: the paper's simulation study (Sec. V-A) on our
-worlds, written as DIR/study.md (a Markdown table beside the paper's numbers), DIR/study.json
-(every trial's summary) and one folder per experiment (summary.json, trajectory.csv,
-report.png), with DIR/report.png the headline picture (passive and active on the feature-poor
-straight line).
+worlds, run as a sweep (configs/sweeps/paper.yaml through cli/_sweep.py: resumable, on local
+processes or a Dask scheduler), written as DIR/study.md (a Markdown table beside the paper's
+numbers), DIR/study.json (every trial's summary) and one folder per experiment (summary.json,
+trajectory.csv, report.png), with DIR/report.png the headline picture (passive and active on
+the feature-poor straight line); the sweep's own files beside them (DIR/runs/<run id>/,
+DIR/results.csv), so `groundstation sweep configs/sweeps/paper.yaml --out DIR` and this command
+share their runs.
 
-Experiments (worlds and missions from configs/; seeds 0..N-1):
+Experiments (worlds and missions from configs/; seeds 0..N-1; the spec's experiment names are
+the cells below):
   E1  feature-poor straight line (paper_plain_strip), --state vo, passive vs active, N trials
   E1b the same on the plain-gap and curved-corridor worlds (fewer trials)
   E2  well-textured world (paper_textured): active path-length overhead
@@ -14,69 +18,66 @@ Experiments (worlds and missions from configs/; seeds 0..N-1):
 """
 from __future__ import annotations
 
-import copy
 import json
 import math
-import multiprocessing as mp
-import os
 import shlex
 import sys
-import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from groundstation.cli._modes import apply_mode
-from groundstation.cli._runs import Scenario, jsonable, load_scenario, run_in_worker, write_outputs
+from groundstation.cli._runs import jsonable, load_scenario, write_outputs
 from groundstation.config import DEFAULTS_PATH, dump_config, load_config
 
 CONFIGS = DEFAULTS_PATH.parent
+SPEC = CONFIGS / "sweeps" / "paper.yaml"
+DEFAULT_TRIALS = 15
 
 
 @dataclass
 class Cell:
-    key: str                     # folder name
+    key: str                     # folder name: the experiment, and a swept value (e3_lambda_0.3)
     world: str                   # name in configs/worlds (and configs/missions)
     label: str
     state: str = "mocap"
-    lam: float | None = None     # None: configured lambda; 1.0 = passive
-    autotune: bool = False
-    selection: str | None = None
     trials: int = 3
-    results: list = field(default_factory=list)
+    cfg: dict = field(default_factory=dict, repr=False)    # the cell's effective configuration
+    runs: list = field(default_factory=list, repr=False)   # its sweep runs (_sweep_spec.Run), seed order
+    results: list = field(default_factory=list)            # their results (summary, rows, path, lost)
 
 
-def plan(n: int) -> list[Cell]:
-    few = max(3, n // 3)
-    return [
-        Cell("e1_plain_strip_passive", "paper_plain_strip", "passive (lambda 1)", "vo", lam=1.0, trials=n),
-        Cell("e1_plain_strip_active", "paper_plain_strip", "active (lambda 0.4)", "vo", trials=n),
-        Cell("e1b_gap_passive", "paper_gap", "passive (lambda 1)", "vo", lam=1.0, trials=few),
-        Cell("e1b_gap_active", "paper_gap", "active (lambda 0.4)", "vo", trials=few),
-        Cell("e1b_corridor_passive", "paper_corridor", "passive (lambda 1)", "vo", lam=1.0, trials=few),
-        Cell("e1b_corridor_active", "paper_corridor", "active (lambda 0.4)", "vo", trials=few),
-        Cell("e2_textured_active", "paper_textured", "active (lambda 0.4)", trials=few),
-        Cell("e2_textured_passive", "paper_textured", "passive (lambda 1)", lam=1.0, trials=3),
-        Cell("e3_lambda_0.3", "paper_plain_strip", "lambda 0.3", lam=0.3),
-        Cell("e3_lambda_0.4", "paper_plain_strip", "lambda 0.4", lam=0.4),
-        Cell("e3_lambda_0.5", "paper_plain_strip", "lambda 0.5", lam=0.5),
-        Cell("e3_lambda_0.6", "paper_plain_strip", "lambda 0.6", lam=0.6),
-        Cell("e3_lambda_auto", "paper_plain_strip", "auto-tuned lambda", autotune=True),
-        Cell("e4_bifurcation", "paper_bifurcation", "active (lambda 0.4)"),
-        Cell("e4_dead_end", "paper_dead_end", "active (lambda 0.4)"),
-        Cell("e5_plain_strip_global", "paper_plain_strip", "active, selection global", "vo", selection="global", trials=few),
-        Cell("e5_textured_global", "paper_textured", "active, selection global", selection="global", trials=few),
-    ]
+def seeds_for(n: int):
+    """--study-trials N: the 15-seed cells get N seeds, the 5-seed ones max(3, N // 3), others stay."""
+    return lambda count: n if count == DEFAULT_TRIALS else max(3, n // 3) if count == 5 else count
+
+
+def load(n: int = DEFAULT_TRIALS, base: dict | None = None, first_seed: int = 0):
+    """(the spec, its cells in order) with N trials (see `seeds_for`)."""
+    from groundstation.cli._sweep_spec import load_spec
+
+    spec = load_spec(SPEC, base if base is not None else load_config(), first_seed,
+                     None if n == DEFAULT_TRIALS else seeds_for(n))
+    cells: dict[tuple, Cell] = {}
+    for run in spec.runs:
+        c = cells.get(run.cell)
+        if c is None:
+            values = [str(v) for _, v in run.params]
+            c = cells[run.cell] = Cell("_".join([run.experiment, *values]), run.world,
+                                       " ".join([run.label, *values]), run.state, 0, run.cfg)
+        c.runs.append(run)
+        c.trials += 1
+    return spec, list(cells.values())
+
+
+def plan(n: int, base: dict | None = None) -> list[Cell]:
+    """The study's cells with N trials (configs/sweeps/paper.yaml)."""
+    return load(n, base)[1]
 
 
 def cell_config(base: dict, c: Cell) -> dict:
-    cfg = apply_mode(copy.deepcopy(base), passive=c.lam == 1.0, lam=c.lam if c.lam not in (None, 1.0) else None,
-                     autotune=c.autotune)
-    if c.selection:
-        cfg["frontend"]["selection"] = c.selection
-    return cfg
+    """The effective configuration a cell flies (from the spec, over `base`)."""
+    return c.cfg
 
 
 # ---- formatting ---------------------------------------------------------------------------
@@ -176,36 +177,31 @@ def table(cells: dict[str, Cell]) -> str:
 
 
 def run_study(args) -> int:
+    from groundstation.cli._sweep import results_csv, run_sweep, write_atomic
+
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     base = load_config(args.config)
-    cells = plan(max(1, args.study_trials))
-    jobs = []
+    n = DEFAULT_TRIALS if args.study_trials is None else max(1, args.study_trials)
+    spec, cells = load(n, base, args.seed)
     for c in cells:
-        world = str(CONFIGS / "worlds" / f"{c.world}.yaml")
-        mission = str(CONFIGS / "missions" / f"{c.world}.yaml")
-        load_scenario(world, mission)                # fail early, one line, on a bad file
-        cfg = cell_config(base, c)
-        for k in range(c.trials):
-            jobs.append((c, Scenario(cfg, world, mission, c.state), args.seed + k))
-    n_jobs = max(1, min(args.jobs if args.jobs > 1 else (os.cpu_count() or 1), len(jobs)))
-    print(f"study: {len(jobs)} runs in {n_jobs} process(es)", file=sys.stderr)
-    wall0 = time.perf_counter()
-    # spawn, not fork: a forked child hangs in OpenCV's thread pool once the parent used it.
-    with ProcessPoolExecutor(max_workers=n_jobs, mp_context=mp.get_context("spawn")) as ex:
-        futures = [(c, ex.submit(run_in_worker, sc, seed)) for c, sc, seed in jobs]
-        for i, (c, f) in enumerate(futures):
-            c.results.append(f.result())
-            s = c.results[-1].summary
-            print(f"[{i + 1}/{len(jobs)}] {c.key} seed {s['seed']}: reached={s['reached_goal']} "
-                  f"({s['end_reason']}) path {s['path_length_m']:.2f} m tracked {100 * s['tracked_fraction']:.1f} % "
-                  f"final {s['final_goal_distance_m']:.2f} m", file=sys.stderr)
-    wall = time.perf_counter() - wall0
+        load_scenario(c.runs[0].world_path, c.runs[0].mission_path)     # fail early, one line, on a bad file
+    where = f"the Dask scheduler {args.cluster}" if args.cluster else f"{args.jobs} process(es)"
+    print(f"study: {len(spec.runs)} runs on {where}", file=sys.stderr)
+    outcome = run_sweep(spec, out, jobs=args.jobs, cluster=args.cluster)
+    if outcome.failed:
+        run, why = outcome.failed[0]
+        print(f"study: {len(outcome.failed)} run(s) failed (the first: {run.id}: {why}); the same command "
+              f"runs them again", file=sys.stderr)
+        return 1
+    stored = {s.run.id: s for s in outcome.stored}
+    for c in cells:
+        c.results = [stored[r.id] for r in c.runs]
+    write_atomic(out / "results.csv", results_csv(spec, outcome.stored))
     by_key = {c.key: c for c in cells}
     for c in cells:
-        world, mission = load_scenario(str(CONFIGS / "worlds" / f"{c.world}.yaml"),
-                                       str(CONFIGS / "missions" / f"{c.world}.yaml"))
-        write_outputs(out / c.key, c.results, world, mission, cell_config(base, c),
+        world, mission = load_scenario(c.runs[0].world_path, c.runs[0].mission_path)
+        write_outputs(out / c.key, c.results, world, mission, c.cfg,
                       f"{c.world}: {c.label}, state {c.state}, {c.trials} trial(s)")
     # Headline picture: passive and active on the feature-poor straight line together.
     world, mission = load_scenario(str(CONFIGS / "worlds" / "paper_plain_strip.yaml"),
@@ -218,18 +214,20 @@ def run_study(args) -> int:
                  [f"paper_plain_strip, state vo: {len(p.results)} passive (straight) and {len(a.results)} active runs",
                   f"passive tracked {_pct(_s(p, 'tracked_fraction'))}, final distance {_ms(_s(p, 'final_goal_distance_m'), unit=' m')}; "
                   f"active tracked {_pct(_s(a, 'tracked_fraction'))}, final distance {_ms(_s(a, 'final_goal_distance_m'), unit=' m')}"])
-    sim_total = sum(r.summary["sim_time_s"] for c in cells for r in c.results)
+    sim_total = sum(float(r.summary["sim_time_s"]) for c in cells for r in c.results)
     cmd = "groundstation sim --study paper --out " + shlex.quote(str(args.out))
-    if args.study_trials != 15:
-        cmd += f" --study-trials {args.study_trials}"
+    if n != DEFAULT_TRIALS:
+        cmd += f" --study-trials {n}"
     if args.config:
         cmd += f" --config {shlex.quote(args.config)}"
     if args.seed:
         cmd += f" --seed {args.seed}"
+    ran = (f"{outcome.ran} run now, {outcome.sim_s:.0f} s simulated in {outcome.wall_s:.0f} s on {outcome.executor}"
+           if outcome.ran else "all on disk already")
     md = ["# Simulation study (paper Sec. V-A) on our worlds", "",
-          f"Produced by `{cmd}` ({len(jobs)} runs, {sim_total:.0f} s simulated in {wall:.0f} s on "
-          f"{n_jobs} process(es)). Seeds {args.seed}..; per-experiment folders hold summary.json, "
-          f"trajectory.csv and report.png.", "",
+          f"Produced by `{cmd}` ({len(spec.runs)} runs, {sim_total:.0f} s simulated; {ran}{'' if not outcome.cached or not outcome.ran else f', {outcome.cached} on disk already'}). "
+          f"Seeds {args.seed}..; per-experiment folders hold summary.json, trajectory.csv and report.png; "
+          f"the runs are configs/sweeps/paper.yaml (runs/, results.csv).", "",
           table(by_key), "",
           "Notes: `state vo` = the position controller flies on our planar visual odometry (the paper's "
           "simulation setting); `state mocap` = on simulated motion capture. Tracked = the odometry's "
@@ -242,6 +240,6 @@ def run_study(args) -> int:
          for c in cells}), indent=1) + "\n")
     (out / "config.yaml").write_text(dump_config(base))
     print("\n".join(md))
-    print(f"{out}: study.md, study.json, report.png; real-time factor {sim_total / wall:.1f}x over "
-          f"{n_jobs} process(es)")
+    rate = f"; real-time factor {outcome.sim_s / outcome.wall_s:.1f}x on {outcome.executor}" if outcome.ran else ""
+    print(f"{out}: study.md, study.json, report.png, results.csv{rate}")
     return 0

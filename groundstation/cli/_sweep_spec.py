@@ -39,7 +39,7 @@ import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from groundstation.cli._modes import apply_mode
 from groundstation.config import DEFAULTS_PATH, ConfigError, load_yaml_file, merge_over, quote
@@ -241,10 +241,12 @@ def _apply(cfg: dict, overrides: dict, where: _Where) -> dict:
         raise where.error(text[len(head):] if text.startswith(head) else text) from None
 
 
-def load_spec(path: str | Path, base_cfg: dict, first_seed: int | None = None) -> Spec:
+def load_spec(path: str | Path, base_cfg: dict, first_seed: int | None = None,
+              seeds_for: Callable[[int], int] | None = None) -> Spec:
     """Read and check the spec at `path` against `base_cfg` (defaults + --config); every run it
     describes, in order (experiments, worlds, methods, states, parameter values, seeds).
-    `first_seed` replaces the spec's `first_seed` (where seeds are a count)."""
+    `first_seed` replaces the spec's `first_seed` (where seeds are a count); `seeds_for` maps a
+    count of seeds to the count to run (a study's --study-trials)."""
     path = Path(path)
     data = load_yaml_file(path, "sweep spec")
     top = _Where(path)
@@ -314,7 +316,10 @@ def load_spec(path: str | Path, base_cfg: dict, first_seed: int | None = None) -
             raise (src("first_seed") / "first_seed").error(f"expected a seed in [0, {SEED_MAX}], got {quote(fs)}")
         if "seeds" not in exp and "seeds" not in shared:
             raise (where / "seeds").error("missing (a number of seeds or a list of seeds)")
-        seeds = _seeds(get("seeds"), fs, src("seeds") / "seeds")
+        count = get("seeds")
+        if seeds_for is not None and isinstance(count, int) and not isinstance(count, bool) and count >= 1:
+            count = seeds_for(count)
+        seeds = _seeds(count, fs, src("seeds") / "seeds")
         for (wname, wpath, mpath), (mwhere, mname, mode, sets), state in itertools.product(worlds, methods, states):
             cfg_m = apply_mode(copy.deepcopy(cfg0), passive=mode == "passive", autotune=mode == "autotune")
             if sets:
