@@ -6,7 +6,8 @@ the state the paper's study flies each world (the odometry where localization is
 motion capture for the local minima and the textured floor; arena_home on the odometry).
 Written as DIR/study_planner.md (the table: reached, tracked fraction, path length, blind
 distance, for both), DIR/study.json (every trial's summary) and one folder per cell.
-Runs through cli/_study.py's `run_cells` (worker processes, seed order).
+The runs are configs/sweeps/planner.yaml, through cli/_study.py's `run_cells` (the sweep
+runner: resumable, --jobs processes or a --cluster Dask scheduler).
 """
 from __future__ import annotations
 
@@ -15,8 +16,11 @@ import shlex
 from pathlib import Path
 
 from groundstation.cli._runs import jsonable
-from groundstation.cli._study import Cell, _ms, _pct, _s, blind_distance_m, run_cells, write_cells
+from groundstation.cli._study import (CONFIGS, Cell, _ms, _pct, _s, blind_distance_m, load, ran_note,
+                                      run_cells)
 from groundstation.config import dump_config, load_config
+
+SPEC = CONFIGS / "sweeps" / "planner.yaml"
 
 WORLDS = (("paper_plain_strip", "vo"), ("paper_gap", "vo"), ("paper_corridor", "vo"),
           ("paper_textured", "mocap"), ("paper_bifurcation", "mocap"), ("paper_dead_end", "mocap"),
@@ -24,12 +28,13 @@ WORLDS = (("paper_plain_strip", "vo"), ("paper_gap", "vo"), ("paper_corridor", "
 DEFAULT_TRIALS = 5
 
 
-def cells(n: int) -> list[Cell]:
-    out = []
-    for world, state in WORLDS:
-        for planner in ("off", "texture"):
-            out.append(Cell(f"{world}_{planner}", world, f"planner {planner}", state, trials=n, planner=planner))
-    return out
+def load_study(n: int = DEFAULT_TRIALS, base: dict | None = None, first_seed: int = 0):
+    """(the spec, its cells: <world>_off, <world>_texture per world) with N seeds each."""
+    return load(n, base, first_seed, SPEC, trials=lambda count: n)
+
+
+def cells(n: int = DEFAULT_TRIALS, base: dict | None = None) -> list[Cell]:
+    return load_study(n, base)[1]
 
 
 def _count(c: Cell, prefix: str) -> int:
@@ -61,11 +66,12 @@ def run_planner_study(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     base = load_config(args.config)
     n = DEFAULT_TRIALS if args.study_trials is None else max(1, args.study_trials)
-    todo = cells(n)
-    n_jobs, wall = run_cells(todo, base, args)
+    spec, todo = load_study(n, base, args.seed)
+    outcome = run_cells(spec, todo, out, args)
+    if outcome is None:
+        return 1
     by_key = {c.key: c for c in todo}
-    write_cells(out, todo, base)
-    sim_total = sum(r.summary["sim_time_s"] for c in todo for r in c.results)
+    sim_total = sum(float(r.summary["sim_time_s"]) for c in todo for r in c.results)
     cmd = "groundstation sim --study planner --out " + shlex.quote(str(args.out))
     if n != DEFAULT_TRIALS:
         cmd += f" --study-trials {n}"
@@ -73,10 +79,8 @@ def run_planner_study(args) -> int:
         cmd += f" --config {shlex.quote(args.config)}"
     if args.seed:
         cmd += f" --seed {args.seed}"
-    n_runs = sum(c.trials for c in todo)
     md = ["# The planner above the field: off vs on", "",
-          f"Produced by `{cmd}` ({n_runs} runs, {sim_total:.0f} s simulated in {wall:.0f} s on {n_jobs} "
-          f"process(es)). Seeds {args.seed}..{args.seed + n - 1}; per-cell folders hold summary.json, "
+          f"Produced by `{cmd}` ({len(spec.runs)} runs, {sim_total:.0f} s simulated; {ran_note(outcome)}). Seeds {args.seed}..{args.seed + n - 1}; per-cell folders hold summary.json, "
           f"trajectory.csv, report.png (and texture_map.npz with the planner on).", "",
           table(by_key), "",
           "Off = `navigation.planner: off`, the paper's method; on = `texture`, the texture map and the "
@@ -91,5 +95,6 @@ def run_planner_study(args) -> int:
                  "trials": [r.summary for r in c.results]} for c in todo}), indent=1) + "\n")
     (out / "config.yaml").write_text(dump_config(base))
     print("\n".join(md))
-    print(f"{out}: study_planner.md, study.json; real-time factor {sim_total / wall:.1f}x over {n_jobs} process(es)")
+    rate = f"; real-time factor {outcome.sim_s / outcome.wall_s:.1f}x on {outcome.executor}" if outcome.ran else ""
+    print(f"{out}: study_planner.md, study.json, results.csv{rate}")
     return 0
