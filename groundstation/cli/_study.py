@@ -247,9 +247,6 @@ def ran_note(outcome) -> str:
 
 
 def run_study(args) -> int:
-    if args.study == "planner":
-        from groundstation.cli._study_planner import run_planner_study
-        return run_planner_study(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     base = load_config(args.config)

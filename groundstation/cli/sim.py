@@ -106,6 +106,9 @@ def write_outputs_or_fallback(out: Path, results, world, mission, cfg: dict, tit
 def run(args) -> int:
     check_options(args)
     out = check_output_dir("--out", args.out)
+    if args.study == "planner":
+        from groundstation.cli._study_planner import run_planner_study
+        return run_planner_study(args)
     if args.study:
         from groundstation.cli._study import run_study
         return run_study(args)
