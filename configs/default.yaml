@@ -169,9 +169,29 @@ sim_camera:
     blue: []               # ours: the receiver's blue screen (strength: analog noise on it; a UVC receiver's own screen is exact)
     black: []              # ours: the receiver's black screen (the same)
 
-flight:                    # groundstation fly (groundstation/flight.py)
+flight:                    # groundstation fly (groundstation/flight.py) and groundstation check
   frame_wait_s: 0.033      # ours: longest one loop step waits for a frame (a camera period at 30 Hz); then the step runs frame-less so the watchdogs see a dead camera
   max_flight_s: 360.0      # ours: a Crazyflie 2.1 hovers ~7 min: abort and land after this long, before the battery does it
+  check:                   # the pre-flight check (groundstation/cli/check.py): `groundstation check`, and fly before it takes off
+    watch_s: 1.0           # ours: each part is watched this long (frames, poses, pings, log packets): 30 frames at 30 Hz, a second of mocap (its rate is over the last second)
+    link_timeout_s: 5.0    # ours: check connects once with this bound (fly keeps link.connect_timeout_s and its retries)
+    mocap_timeout_s: 5.0   # ours: the motion capture must answer and stream within this (its worker process is killed after: motioncapture blocks while nothing answers)
+    min_frame_rate_frac: 0.8   # ours: the delivered frame rate must reach this share of camera.rate_hz (24 of 30 Hz)
+    min_gate_pass: 0.9     # ours: share of the watched frames the signal gate must pass (snow, blank, frozen, sync fail it)
+    max_latency_ms: 50.0   # ours: link round trip (a Crazyradio measures a few ms; more is a busy channel or USB trouble)
+    min_link_quality: 80.0 # ours: link quality [%] (the radio's, else the share of pings answered)
+    min_battery_v: 3.7     # ours: a resting 1S LiPo under 3.7 V has less than ~40 % left: a short flight that ends in a battery landing
+
+log:                       # the flight log of groundstation fly: logs/<UTC date-time>_<mission>/ (ui/flightlog.py, ui/videolog.py)
+  flush_period_s: 0.5      # ours: telemetry rows reach the disk at least this often (events at once): a kill -9 loses at most this much
+  fsync: true              # ours: each flush is also fsync'ed, so a power cut loses no more than a kill
+  video: true              # ours: camera.avi, every frame as the camera delivered it (MJPG), for groundstation replay
+  video_jpeg_quality: 75   # ours: the video's best JPEG quality (46 KiB a noisy 720x480 frame over the home arena, 78 KiB over gravel)
+  video_min_jpeg_quality: 40   # ours: ...lowered toward this while frames exceed video_max_kib_per_frame (ui/videolog.py)
+  video_max_kib_per_frame: 50  # ours: 50 KiB x 30 Hz = 92 MB/min: with the recording, the folder stays under 150 MB/min on any floor
+  video_queue_frames: 60   # ours: frames waiting for the encoder (2 s at 30 Hz); a full queue drops the oldest (counted in the summary)
+  viewer_image_scale: 0.5  # ours: in flights the live view and flight.rrd get the camera image at this scale (camera.avi has it whole): ~14 instead of ~50 KiB a frame
+  viewer_jpeg_quality: 60  # ours: JPEG quality of that image (viz.jpeg_quality's role, for flights): 9-20 KiB a frame
 
 link:
   uri: "radio://0/80/2M/E7E7E7E7E7"  # ours: Crazyradio channel 80, 2 Mbit/s, default address; udp://127.0.0.1:19850 = groundstation sim-crazyflie

@@ -316,14 +316,15 @@ def open_mocap(uri: str, config: MocapConfig | None = None, *,
         if port is not None:
             mc_cfg["port" if kind == "qualisys" else "port_command"] = str(port)
     src = MotionCaptureSource(uri, kind, mc_cfg, config, clock)
-    if not src.connected.wait(config.connect_timeout_s):
+    try:
+        if not src.connected.wait(config.connect_timeout_s):
+            raise MocapError(f"{uri}: no answer within {config.connect_timeout_s:g} s (is the mocap software "
+                             f"streaming to this machine? unicast/multicast settings?)")
+        if src.error:
+            raise MocapError(src.error)
+        if not wait_for_frames(src, config.connect_timeout_s):
+            raise MocapError(f"{uri}: connected but no frames within {config.connect_timeout_s:g} s")
+    except BaseException:                   # also a signal's exception: never leave the worker behind
         src.close()
-        raise MocapError(f"{uri}: no answer within {config.connect_timeout_s:g} s (is the mocap software "
-                         f"streaming to this machine? unicast/multicast settings?)")
-    if src.error:
-        src.close()
-        raise MocapError(src.error)
-    if not wait_for_frames(src, config.connect_timeout_s):
-        src.close()
-        raise MocapError(f"{uri}: connected but no frames within {config.connect_timeout_s:g} s")
+        raise
     return src

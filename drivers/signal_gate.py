@@ -63,7 +63,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import cv2
@@ -470,8 +470,9 @@ class SignalGate:
 class GatedCamera:
     """A CameraSource whose `read` only ever returns frames the gate passed (the flight loop's
     camera): rejected frames are counted in `gate.counts` and skipped within the same timeout.
-    `last_verdict` is the gate's result for the frame `read` returned last (its `masked_rows`
-    are the rows the front end must not detect in); `gate.drain_events()` the transitions."""
+    `last_verdict` is the gate's result for the frame `read` returned last; its `masked_rows`
+    (the rows the front end must not detect in) also ride on the frame (`Frame.masked_rows`), for
+    the loop to hand to the tracker; `gate.drain_events()` the transitions."""
 
     def __init__(self, source, gate: SignalGate, clock=time.monotonic):
         self.source, self.gate = source, gate
@@ -492,7 +493,7 @@ class GatedCamera:
             verdict = self.gate.check(frame.image, frame.t_s)
             if verdict.valid:
                 self.last_verdict = verdict
-                return frame
+                return frame if verdict.masked_rows is None else replace(frame, masked_rows=verdict.masked_rows)
             if self._clock() >= deadline:
                 return None
 

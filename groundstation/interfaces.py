@@ -20,6 +20,7 @@ class Frame:
     image: np.ndarray          # HxW uint8 grey or HxWx3 uint8 BGR
     t_s: float                 # grab time [s]
     seq: int                   # sequence number from the source, increasing
+    masked_rows: np.ndarray | None = None   # (H,) bool: rows the signal gate found hit (not to be used); None = none
 
 
 @dataclass(frozen=True)

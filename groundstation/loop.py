@@ -167,7 +167,7 @@ class ClosedLoop:
         fe = odo = nav = None
         if frame is not None:
             self._last_frame_arrival = t_s
-            fe = self.tracker.process(frame.image, frame.t_s)
+            fe = self.tracker.process(frame.image, frame.t_s, masked_rows=frame.masked_rows)
             R, h = self._attitude_at(frame.t_s)
             odo = self.odometry.update(frame.t_s, fe.inliers_px, fe.prev_inliers_px, R, h)
         xy, yaw, alt, age = self._estimate(t_s)

@@ -84,8 +84,8 @@ def test_mock_flight_with_explicit_uris_completes_the_mission_and_logs_it(tmp_pa
     assert summary["link"]["losses"] == [] and summary["preflight"]["position_source"] == "mocap (extpos)"
     _landed_under_control(summary["sim_vehicle"])
     (folder,) = (tmp_path / "logs").iterdir()
-    rows = (folder / "trajectory.csv").read_text().splitlines()
-    assert len(rows) == summary["frames"] + 1
+    rows = (folder / "telemetry.csv").read_text().splitlines()
+    assert len(rows) >= summary["frames"] + 1                      # one per control step, frame or not
     assert (folder / "config.yaml").exists() and (folder / "flight.rrd").stat().st_size > 10_000
     assert len(truth) > 100 and float(truth[-1]["z_m"]) < ON_THE_FLOOR_M
 
@@ -159,39 +159,29 @@ def test_abort_mid_flight_lands_and_keeps_the_log(tmp_path):
         sim.stop()
 
 
-def _cut_when_flying(sim, mode: str, restore_after_s: float | None, marks: dict) -> None:
-    """In a thread: once the simulated vehicle flies the mission, cut the link (and restore it)."""
-    def run():
-        wait_until(lambda: sim.vehicle_state().position_m[2] > 0.9, 60.0)
-        time.sleep(1.0)
-        marks["t_cut"] = time.monotonic()
-        sim.cut(mode)
-        if restore_after_s is not None:
-            time.sleep(restore_after_s)
-            sim.restore()
-            marks["t_restore"] = time.monotonic()
-    threading.Thread(target=run, daemon=True).start()
+def _fault_events(folder_parent: Path) -> list[dict]:
+    from ui.flightlog import read_events
+    (folder,) = folder_parent.iterdir()
+    return read_events(folder)
 
 
 def test_link_cut_mid_flight_and_restored_reconnects_and_lands(tmp_path):
+    """README faults table, `link-cut@T:DUR`: a silent cut, restored after 0.6 s."""
     from groundstation.cli import fly
-    marks: dict = {}
     holder: dict = {}
-
-    def on_sim(sim):
-        holder["sim"] = sim
-        _cut_when_flying(sim, "silent", 0.6, marks)
-
-    code = fly.run(_args(tmp_path, "--sim", "--world", str(WORLD), "--mission", str(short_mission(tmp_path))),
-                   on_sim=on_sim)
+    code = fly.run(_args(tmp_path, "--sim", "--world", str(WORLD), "--mission", str(short_mission(tmp_path)),
+                         "--fault", "link-cut@1:0.6"), on_sim=lambda sim: holder.setdefault("sim", sim))
     summary, _truth = _log(tmp_path / "logs")
-    assert code == 1 and "t_restore" in marks, summary["end_reason"]
+    assert code == 1, summary["end_reason"]
     (loss,) = summary["link"]["losses"]
     assert loss["silence_s"] <= 0.3                         # reported within 0.3 s of the last packet
     assert loss["outcome"] == "reconnected" and loss["reconnected_after_s"] < 2.0
     assert "link lost" in summary["end_reason"] and "reconnected after" in summary["end_reason"]
     assert "landed" in summary["end_reason"] and summary["finish"] == "landed"
     assert summary["flight_events"][0]["event"].startswith("abort: link lost")
+    names = [e["event"] for e in _fault_events(tmp_path / "logs")]
+    i_cut, i_back = names.index("fault start: link-cut@1:0.6"), names.index("fault end: link-cut@1:0.6")
+    assert i_cut < next(i for i, n in enumerate(names) if n.startswith("abort: link lost")) and i_cut < i_back
     _landed_under_control(summary["sim_vehicle"])
     sim = holder["sim"]                                     # the simulated vehicle itself
     st = sim.vehicle_state()
@@ -199,18 +189,22 @@ def test_link_cut_mid_flight_and_restored_reconnects_and_lands(tmp_path):
 
 
 def test_link_cut_for_good_is_reported_as_what_the_drone_does(tmp_path):
+    """README faults table, `link-refuse@T`: the socket closed for good."""
     from groundstation.cli import fly
-    marks: dict = {}
-    code = fly.run(_args(tmp_path, "--sim", "--world", str(WORLD), "--mission", str(short_mission(tmp_path))),
-                   on_sim=lambda sim: _cut_when_flying(sim, "refuse", None, marks))
+    holder: dict = {}
+    code = fly.run(_args(tmp_path, "--sim", "--world", str(WORLD), "--mission", str(short_mission(tmp_path)),
+                         "--fault", "link-refuse@1"), on_sim=lambda sim: holder.setdefault("sim", sim))
     summary, _truth = _log(tmp_path / "logs")
     assert code == 1
     (loss,) = summary["link"]["losses"]
     assert loss["outcome"] == "not back" and loss["silence_s"] <= 0.3
     assert "not back within 2 s" in summary["end_reason"] and "levels out" in summary["end_reason"]
+    names = [e["event"] for e in _fault_events(tmp_path / "logs")]
+    assert "fault start: link-refuse@1" in names and any(n.startswith("abort: link lost") for n in names)
     sv = summary["sim_vehicle"]
     # honest: nothing reached it; the simulated firmware levelled out and stopped its motors in the air
     assert sv["final_supervisor"] == "Locked" and sv["motors_off_z_m"] > 0.8 and sv["final_z_m"] < ON_THE_FLOOR_M
+    assert holder["sim"].supervisor_state() == "Locked"
 
 
 @pytest.mark.parametrize("signals, name, finish", [

@@ -8,7 +8,11 @@ Its contract, which every flight relies on:
   0.5 s, motors off and Locked after 2 s) never trips while this process lives.
 - **Newest command, with a deadline.** `command()` only hands over a VelocityCommand, never
   blocks. The newest one is sent as a hover setpoint (body vx, vy, yaw rate, absolute z) while
-  it is younger than `command_deadline_s`, measured from when it was handed over.
+  it is younger than `command_deadline_s`, measured from when it was handed over. In flight
+  (FLY) a fresh command wakes the thread and is sent at once, and the schedule restarts from
+  that send: the setpoint leaves within a thread switch of the step that computed it instead of
+  waiting up to a period (grab -> setpoint latency, bench/bench_flight.py), and no gap between
+  two setpoints ever exceeds a period.
 - **Hold after the deadline.** Then the streamer holds: `hold_mode: velocity` = zero velocity
   at the current height; `position` = a position setpoint where the estimate was (if the
   estimate is younger than `hold_max_age_s`, else the velocity hold). The hold is chosen once
@@ -83,6 +87,9 @@ class SetpointStreamer(threading.Thread):
     def command(self, cmd: VelocityCommand) -> None:
         with self._lock:
             self._cmd, self._cmd_t = cmd, self._clock()
+            flying = self.phase == FLY
+        if flying:
+            self._wake.set()                        # sent at once (module docstring)
 
     def start_ramp(self, z0: float, z1: float, duration_s: float, then: str) -> None:
         with self._lock:
@@ -130,7 +137,9 @@ class SetpointStreamer(threading.Thread):
             now = self._clock()
             if next_t < now - period:                # overran by more than a period: resync
                 next_t = now
-            self._wake.wait(max(0.0, next_t - now))
+            if self._wake.wait(max(0.0, next_t - now)) and not self._quit.is_set():
+                self._wake.clear()                   # a fresh command: send it now, count the period from it
+                next_t = self._clock()
 
     def _step(self) -> None:
         now = self._clock()

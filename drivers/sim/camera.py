@@ -414,5 +414,10 @@ class SimCameraSource:
             wait = min(deadline, self.camera.next_event_s + self._t0) - now
             self._sleep(max(wait, 1e-4))
 
+    def add_fault_now(self, kind: str, duration_s: float, strength: float = 1.0) -> None:
+        """A fault over the captures from now for `duration_s` (inf: for good), in camera time."""
+        t = self._clock() - self._t0
+        self.camera.add_fault(kind, t, t + duration_s, strength)
+
     def close(self) -> None:
         self.camera = None

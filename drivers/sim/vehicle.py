@@ -84,6 +84,7 @@ class SimVehicle:
         self._cmd_v_body = np.zeros(2)
         self._cmd_z_m = z_m
         self._cmd_yaw_rate = 0.0
+        self.gust_mps = np.zeros(2)           # fault: the air's velocity {W}; it carries the vehicle while airborne
 
     # ---- commands ----------------------------------------------------------------------
     def command_hover(self, vx_body_mps: float, vy_body_mps: float, z_m: float,
@@ -132,6 +133,8 @@ class SimVehicle:
             a[2] = -G_MPS2 if airborne else 0.0
         st.velocity_mps = st.velocity_mps + a * dt_s
         st.position_m = st.position_m + st.velocity_mps * dt_s
+        if airborne:                          # a gust carries it: the velocity loop acts relative to the air
+            st.position_m[:2] += self.gust_mps * dt_s
         if st.position_m[2] <= 0.0:           # the floor
             st.position_m[2] = 0.0
             st.velocity_mps[:] = 0.0 if st.mode == "off" else np.array([0.0, 0.0, max(0.0, st.velocity_mps[2])])

@@ -167,12 +167,12 @@ class SimTruth(threading.Thread):
 
     FIELDS = ("t_s", "x_m", "y_m", "z_m", "vz_mps", "yaw_deg", "mode", "supervisor")
 
-    def __init__(self, sim, period_s: float = 0.02, clock=time.monotonic):
+    def __init__(self, sim, period_s: float = 0.02, clock=time.monotonic, t0: float | None = None):
         super().__init__(name="SimTruth", daemon=True)
         self.sim, self.period_s, self.clock = sim, period_s, clock
         self.rows: list[dict] = []
         self._stop_ev = threading.Event()
-        self._t0 = clock()
+        self._t0 = clock() if t0 is None else t0          # the flight log's t0: one time base for both
 
     def run(self) -> None:
         while not self._stop_ev.wait(self.period_s):

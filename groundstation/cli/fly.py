@@ -7,16 +7,22 @@ The composition root of a flight. Devices are chosen by URI, nothing else change
     --mocap   optitrack://IP | vicon://IP | qualisys://IP | vrpn://IP | sim | sim://IP:PORT | none
     --sim     mock mode in one flag: a simulated Crazyflie served in this process on a free
               loopback port, simulated camera and mocap (needs --world)
+    --fault   KIND@T[:DUR], repeatable (mock mode): a fault T s after the take-off (drivers/sim/faults.py)
 
 `--camera sim` or `--mocap sim` need the simulated vehicle in this process: with a `udp://`
 URI and `--world` (or `--sim`), the simulated Crazyflie is served here and the real cflib
-connects to it over UDP, so the mock flight runs exactly the code a real flight runs.
+connects to it over UDP, so the mock flight runs exactly the code a real flight runs; the
+simulated camera goes through the same signal gate as a real one (cli/_devices.py).
 
-Flight order: connect (bounded, retried) -> with mocap: wait for a pose, forward it (extpos),
-Kalman set-up, `kalman.initialX/Y/Z/Yaw` from the pose, reset, and refuse to take off if the
-estimator's yaw or tilt disagrees with the mocap (link.max_yaw_error_deg / max_tilt_error_deg);
-without mocap: a Flow deck or a refusal (exit 2) -> take-off -> the one closed loop
-(`groundstation.flight.fly_mission`) -> landing.
+Flight order: bad input refused before anything connects (exit 2: arguments, configuration,
+mission, a start off the floor or outside the geofence, a waypoint outside it, --fault specs,
+an unwritable --log-dir or --rrd) -> the log folder (ui/flightlog.py) -> connect (bounded,
+retried) -> the pre-flight check of `groundstation check` on the open devices (cli/check.py:
+camera, mocap, link, mission; a failed part refuses the take-off, exit 1) -> with mocap: wait
+for a pose, forward it (extpos), Kalman set-up, `kalman.initialX/Y/Z/Yaw` from the pose, reset,
+and refuse to take off if the estimator's yaw or tilt disagrees with the mocap; without mocap:
+a Flow deck or a refusal (exit 2) -> take-off -> the faults' clock starts -> the one closed loop
+(`groundstation.flight.fly_mission`, recording into the log) -> landing.
 
 Ending: Ctrl-C, SIGTERM and SIGHUP alike (cli/_flight.py `FlightSignals`): the first aborts and
 lands under control, the second lands now (fast descent), a third stops the motors only below
@@ -24,25 +30,26 @@ the landed altitude; only the console's `k k` stops them in the air. Any excepti
 through the link's context manager. A lost link is reopened within the firmware's watchdog
 window and the drone landed on the new link; if it does not come back, the summary says what
 the drone does (it levels out, then its motors stop: drivers/crazyflie/link.py). Exit status:
-0 mission complete, 1 anything else that flew or tried to (aborted, link lost, refused by a
-pre-flight check), 2 a usage error (also `--mocap none` without a position source).
+0 mission complete; 1 ended early (one line on stderr with the reason, also `end_reason` in
+summary.json: aborted, link lost, refused by a pre-flight check, ...); 2 bad input.
 
-Every flight writes a log folder: config.yaml, summary.json, trajectory.csv, flight.rrd, and
-in mock mode sim_truth.csv (the simulated vehicle itself).
+The log folder `LOG_DIR/<UTC date-time>_<mission>/` (ui/flightlog.py) holds config.yaml,
+mission.yaml, telemetry.csv and events.jsonl (written as the flight goes: a killed flight keeps
+them), camera.avi + camera_frames.csv, flight.rrd, summary.json, and in mock mode sim_truth.csv
+(the simulated vehicle itself).
 """
 from __future__ import annotations
 
 import csv
-import json
 import logging
 import time
-from datetime import datetime
 from pathlib import Path
 
 import numpy as np
 
 from groundstation.camera_model import CameraModel
 from groundstation.cli import UsageError
+from groundstation.cli._devices import build_sim, open_any_mocap, open_camera_chain
 from groundstation.cli._flight import FlightInterrupted, FlightSignals, LinkVehicle, SimTruth, _SimPoseAt, say
 from groundstation.cli._modes import add_mode_arguments, apply_mode
 from groundstation.config import dump_config, load_config
@@ -75,56 +82,13 @@ def add_arguments(p) -> None:
     p.add_argument("--config", help="configuration YAML merged over configs/default.yaml")
     p.add_argument("--viewer", choices=("none", "serve", "connect", "spawn"), default=None,
                    help="live Rerun viewer (default viz.viewer, else serve: this program hosts it on 127.0.0.1)")
-    p.add_argument("--rrd", help="record here instead of LOG_DIR/flight.rrd")
+    p.add_argument("--rrd", help="record here instead of LOG_DIR/<flight>/flight.rrd")
     p.add_argument("--log-dir", default="logs", help="parent folder of the flight's log folder (default logs)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated devices")
-
-
-def _parse_udp(uri: str) -> tuple[str, int]:
-    try:
-        host, port = uri[len("udp://"):].split(":")
-        return host, int(port)
-    except ValueError:
-        raise UsageError(f"--uri: expected udp://HOST:PORT, got {uri!r}") from None
-
-
-def _build_sim(cfg: dict, uri: str, world, seed: int):
-    from drivers.sim.crazyflie import SimCrazyflie
-    host, port = _parse_udp(uri)
-    try:
-        return SimCrazyflie.from_config(cfg, host, port, start=world.start, seed=seed).start()
-    except OSError as exc:
-        raise UsageError(str(exc)) from None
-
-
-def _open_camera(args, cfg: dict, base: CameraModel, world, sim):
-    """(CameraSource, CameraModel of the delivered frames). Real sources go through the gate."""
-    if args.camera == "sim":
-        from drivers.sim.camera import SimCamera, SimCameraParams, SimCameraSource
-        cam = SimCamera(world, base, SimCameraParams.from_config(cfg), seed=args.seed)
-        return SimCameraSource(cam, _SimPoseAt(sim)), base
-    from drivers.camera import CaptureError, CaptureSettings, open_camera
-    from drivers.signal_gate import GatedCamera, SignalGate
-    try:
-        source = open_camera(args.camera, CaptureSettings.from_config(cfg), realtime=True)
-    except (CaptureError, FileNotFoundError, ValueError) as exc:
-        raise UsageError(f"--camera {args.camera}: {exc}") from None
-    return GatedCamera(source, SignalGate.from_config(cfg)), source.camera_model(base)
-
-
-def _open_mocap(uri: str, cfg: dict, sim):
-    """The motion capture at `uri`: a real system through drivers.mocap, or a simulated one
-    (`sim` on the simulated Crazyflie served here, `sim://HOST:PORT`) through drivers.sim.mocap."""
-    from drivers.mocap import MocapConfig, MocapError, open_mocap, parse_mocap_uri
-    try:
-        config = MocapConfig.from_config(cfg)
-        if parse_mocap_uri(uri)[0] != "sim":
-            return open_mocap(uri, config)
-        from drivers.sim.mocap import SimMocapParams, open_sim_mocap
-        return open_sim_mocap(uri, config, SimMocapParams.from_config(cfg),
-                              true_pose_fn=(lambda _t: sim.true_pose()) if sim is not None else None)
-    except MocapError as exc:
-        raise UsageError(f"--mocap {uri}: {exc}") from None
+    p.add_argument("--fault", action="append", default=[], metavar="KIND@T[:DUR]",
+                   help="mock mode: inject a fault T s after the take-off, for DUR s (default: to the end); "
+                        "repeatable. KIND: camera-dropout, camera-snow, camera-frozen, mocap-dropout, link-cut, "
+                        "link-refuse, packet-loss=P, battery-low, gust=VX,VY (drivers/sim/faults.py)")
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:
@@ -133,12 +97,6 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
             w = csv.DictWriter(fh, fieldnames=list(rows[0]))
             w.writeheader()
             w.writerows(rows)
-
-
-def _write_log(folder: Path, summary: dict, rows: list[dict], truth: list[dict]) -> None:
-    (folder / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
-    _write_csv(folder / "trajectory.csv", rows)
-    _write_csv(folder / "sim_truth.csv", truth)
 
 
 def _wait_pose(mocap, timeout_s: float, max_age_s: float) -> Pose | None:
@@ -186,8 +144,49 @@ def _preflight(link, mocap, stop: FlightStop) -> dict:
             "reset_s": round(reset_s, 3), "yaw_error_deg": round(yaw_err, 2), "tilt_error_deg": round(tilt_err, 2)}
 
 
-def _fly_connected(link, args, cfg, cam_model, mission, world, camera, mocap, observer, stop, rows, events,
-                   info: dict) -> dict:
+class _Flight:
+    """What one flight holds, for the steps below (the composition root's state)."""
+
+    def __init__(self, args, cfg, mission, world, log):
+        self.args, self.cfg, self.mission, self.world, self.log = args, cfg, mission, world, log
+        self.sim = self.tee = self.gated = self.sim_camera = self.cam_model = self.mocap = None
+        self.observer = self.link = self.truth = self.video = self.schedule = None
+        self.stop = FlightStop()
+        self.rows: list[dict] = []
+        self.events: list[dict] = []
+        self.info: dict = {}
+        self.checks: list[dict] = []
+
+    def note(self, event: str, detail: str = "", *, tell: bool = True) -> None:
+        """One line on stderr (if `tell`) and one event in the log."""
+        if tell:
+            say(f"{event}: {detail}" if detail else event)
+        if self.log is not None:
+            self.log.event(time.monotonic(), event, detail)
+
+
+def _preflight_check(f: _Flight) -> None:
+    """`groundstation check` on the open devices; PreflightError (exit 1) when a part fails."""
+    from drivers.crazyflie import PreflightError
+    from groundstation.cli.check import CheckSettings, run_checks
+    w = f.world
+    parts = run_checks(tee=f.tee, gated=f.gated, mocap=f.mocap, link=f.link, mission=f.mission,
+                       settings=CheckSettings.from_config(f.cfg), stop=f.stop,
+                       start_xy=np.asarray(w.start[:2]) if w is not None else None,
+                       floor_extent_m=w.extent_m if w is not None else None,
+                       margin_m=f.cfg["supervisor"]["geofence_margin_m"])
+    for part in parts:
+        f.note("check", part.line(), tell=False)
+        for warning in part.warnings:
+            f.note("warning", warning)
+    f.checks = [{"part": p.name, "ok": p.ok, "detail": p.text} for p in parts]
+    bad = [p for p in parts if not p.ok]
+    if bad and not f.stop.is_set():
+        raise PreflightError("pre-flight check failed: " + "; ".join(p.line() for p in bad) + "; not taking off")
+    say("pre-flight check passed: " + ", ".join(p.name for p in parts))
+
+
+def _fly_connected(f: _Flight) -> dict:
     """Pre-flight, take off, fly the one closed loop, land: inside the link's context, which
     lands whatever raises."""
     from drivers.crazyflie.yaw import YawWatch
@@ -195,24 +194,34 @@ def _fly_connected(link, args, cfg, cam_model, mission, world, camera, mocap, ob
     from groundstation.loop import ClosedLoop
     from ui.console import ConsoleObserver
 
+    link, mocap, stop, mission, world = f.link, f.mocap, f.stop, f.mission, f.world
     with link:
-        info.update(_preflight(link, mocap, stop))
+        _preflight_check(f)
+        if stop.is_set():
+            return {"mission_complete": False, "end_reason": f"aborted before take-off ({stop.reason})"}
+        f.info.update(_preflight(link, mocap, stop))
+        f.note("estimator", str(f.info), tell=False)
         if stop.is_set():
             return {"mission_complete": False, "end_reason": f"aborted before take-off ({stop.reason})"}
         watch = YawWatch(link.config.max_yaw_error_deg) if mocap is not None else None
         vehicle = LinkVehicle(link, mocap, stop, watch)
-        say(f"taking off to {mission.altitude_m:g} m")
+        f.note(f"taking off to {mission.altitude_m:g} m")
         link.takeoff(mission.altitude_m, abort=stop.is_set)
         # Visual odometry starts at the world's start (mock), at mocap's first pose, or at the origin.
         start_xy = np.asarray(world.start[:2]) if world else (None if mocap else np.zeros(2))
-        loop = ClosedLoop.from_config(cfg, cam_model, mission, state=args.state, observers=[observer],
-                                      seed=args.seed, initial_xy_m=start_xy)
+        loop = ClosedLoop.from_config(f.cfg, f.cam_model, mission, state=f.args.state, observers=[f.observer],
+                                      seed=f.args.seed, initial_xy_m=start_xy)
         console = ConsoleObserver(loop.request)     # keys: abort, hold, resume, next, kill (silent without a TTY)
         loop.observers.append(console)
-        say("flying the mission")
+        if f.video is not None:
+            f.tee.sinks.append(f.video.frame)      # the video holds the flight, from here on
+        if f.schedule is not None:
+            f.schedule.arm()                        # the faults' T counts from here
+        f.note("flying the mission")
         try:
-            result = fly_mission(loop, camera, mocap, vehicle, FlightSettings.from_config(cfg), stop=stop,
-                                 rows=rows, events=events, on_event=lambda _t, text: say(text))
+            result = fly_mission(loop, f.gated, mocap, vehicle, FlightSettings.from_config(f.cfg), stop=stop,
+                                 rows=f.rows, events=f.events, on_event=lambda _t, text: say(text),
+                                 recorder=f.log)
         finally:
             console.close()
         if watch is not None:
@@ -280,16 +289,139 @@ def _let_sim_settle(sim, timeout_s: float) -> None:
         time.sleep(0.05)
 
 
+def _validate(args, cfg: dict, mission, world) -> list:
+    """Everything that can be refused before anything connects (UsageError / ConfigError:
+    exit 2): the fault specs and what they need, the start and the waypoints against the fence."""
+    from drivers.sim.faults import parse_fault
+    from groundstation.cli.check import judge_mission
+    faults = []
+    for text in args.fault:
+        try:
+            spec = parse_fault(text)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        if world is None:
+            raise UsageError(f"--fault {text}: faults are injected into the simulated parts: fly --sim --world W")
+        if spec.kind.startswith("camera-") and args.camera != "sim":
+            raise UsageError(f"--fault {text}: needs the simulated camera (--camera sim)")
+        if spec.kind == "mocap-dropout" and args.mocap != "sim":
+            raise UsageError(f"--fault {text}: needs the simulated motion capture in this process (--mocap sim)")
+        faults.append(spec)
+    start = np.asarray(world.start[:2]) if world is not None else None
+    part = judge_mission(mission, start, world.extent_m if world is not None else None,
+                         cfg["supervisor"]["geofence_margin_m"],
+                         f"{args.world}: start" if world is not None else "start")
+    if not part.ok:
+        raise UsageError(f"--mission {args.mission}: {part.text}")
+    return faults
+
+
+def _open_log(args, cfg: dict, mission):
+    from groundstation.cli._outputs import check_output_dir, check_output_file
+    from ui.flightlog import FlightLog
+    check_output_dir("--log-dir", args.log_dir)
+    if args.rrd:
+        check_output_file("--rrd", args.rrd)
+    try:
+        log = FlightLog.create(args.log_dir, mission.name, flush_period_s=cfg["log"]["flush_period_s"],
+                               fsync=cfg["log"]["fsync"])
+        log.write_text("config.yaml", dump_config(cfg))
+        log.write_text("mission.yaml", Path(args.mission).read_text())
+    except OSError as exc:
+        raise UsageError(f"--log-dir {args.log_dir}: cannot write the flight's log there ({exc.strerror or exc})") from None
+    return log
+
+
+def _open_devices(f: _Flight, faults: list, on_sim) -> None:
+    """Simulated Crazyflie (mock mode), camera chain, mocap, video log, viewer, fault schedule."""
+    args, cfg, world = f.args, f.cfg, f.world
+    from drivers.camera_info import camera_model_from_config
+    if world is not None:
+        f.sim = build_sim(cfg, f.uri, world, args.seed)
+        f.uri = f.sim.uri
+        f.truth = SimTruth(f.sim, t0=f.log.t0)
+        f.truth.start()
+        if on_sim is not None:
+            on_sim(f.sim)
+
+    def gate_event(ev) -> None:
+        if ev.kind == "rejecting":
+            f.note(f"gate rejecting ({ev.reason})", "frames no longer reach the front end")
+        else:
+            dur = "" if ev.duration_s is None else f" after {ev.duration_s:.2f} s"
+            f.note("gate passing", f"frames pass again: {ev.frames} rejected{dur}")
+
+    f.tee, f.gated, f.cam_model, f.sim_camera = open_camera_chain(args.camera, cfg, camera_model_from_config(cfg),
+                                                                 world, f.sim, args.seed, gate_event)
+    if args.mocap != "none":
+        f.mocap = open_any_mocap(args.mocap, cfg, f.sim)
+    if cfg["log"]["video"]:
+        from ui.videolog import VideoLog
+        lg = cfg["log"]
+        f.video = VideoLog(f.log.folder, cfg["camera"]["rate_hz"], lg["video_jpeg_quality"], lg["video_queue_frames"],
+                           lg["flush_period_s"], lg["video_max_kib_per_frame"] * 1024, lg["video_min_jpeg_quality"])
+    from ui.observer import make_observer, resolve_viewer_mode
+    lg = cfg["log"]                                # flights: camera.avi holds the whole frames
+    viz_cfg = {**cfg, "viz": {**cfg["viz"], "image_scale": lg["viewer_image_scale"],
+                              "jpeg_quality": lg["viewer_jpeg_quality"]}}
+    f.observer = make_observer(resolve_viewer_mode(args.viewer, cfg, "serve"),
+                               args.rrd or str(f.log.folder / "flight.rrd"), cfg=viz_cfg, camera=f.cam_model,
+                               floor_image=world.floor_gray if world is not None else None,
+                               floor_resolution_m=world.resolution_m if world is not None else None,
+                               floor_origin_m=world.origin_m if world is not None else None,
+                               waypoints_xy_m=f.mission.waypoints_xy_m, app_id="groundstation-fly")
+    if faults:
+        from drivers.sim.faults import FaultParts, FaultSchedule
+        ls = cfg["link"]["sim"]
+        parts = FaultParts(f.sim, f.sim_camera, f.mocap, cfg["supervisor"]["battery_land_v"],
+                           (ls["loss_up"], ls["loss_down"]))
+
+        def fault_event(what, spec, detail) -> None:
+            f.note(f"fault {what}: {spec.text}", detail)
+
+        f.schedule = FaultSchedule(faults, parts, on_event=fault_event)
+        try:
+            f.schedule.check()
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+
+
+def _summary(f: _Flight, flown: dict) -> dict:
+    """summary.json: the runner's, plus what only the composition root knows."""
+    mission = f.mission
+    section, lost_why = _link_report(f.link)
+    s = {"mission_complete": False, "end_reason": "not flown", "waypoints_reached": 0,
+         "waypoints_total": len(mission.waypoints_xy_m), "duration_s": 0.0, "path_length_m": 0.0,
+         "tracked_fraction": 0.0, **flown}
+    if lost_why is not None:
+        s["end_reason"] = lost_why
+    s.setdefault("flight_events", f.events)
+    s.update({"mission": mission.name, "link": section, "preflight": f.info, "checks": f.checks,
+              "state_source": f.args.state,
+              "final_goal_distance_m": _goal_distance(mission, f.sim, f.mocap, f.truth),
+              "event_counts": dict(f.log.event_counts) if f.log is not None else {}})
+    if f.video is not None:
+        s["video"] = f.video.stats()
+    if f.schedule is not None:
+        s["faults"] = [{"t_s": t, "what": what, "fault": text} for t, what, text in f.schedule.log]
+    if f.observer is not None and hasattr(f.observer, "stats"):
+        s["viewer"] = f.observer.stats()
+    if f.truth is not None:
+        s["sim_vehicle"] = f.truth.summary()
+    return s
+
+
 def run(args, *, on_sim=None) -> int:
     """The subcommand. `on_sim(sim)`, if given, is called with the simulated Crazyflie once it
     serves (mock mode; tests and demos inject link faults through it)."""
-    from drivers.camera_info import camera_model_from_config
     from drivers.crazyflie import CrazyflieLink, LinkConfig, LinkError
+    from groundstation.cli._outputs import check_output_dir
     from groundstation.mission import load_mission
 
-    # cflib logs every link error with its traceback (dozens while a refused link is retried);
-    # the link's own lines say what happened, in the operator's words.
-    logging.getLogger("cflib").setLevel(logging.ERROR)
+    # cflib logs every link error with its whole traceback (dozens while a refused link is
+    # retried, up to three times per connect); the link's own lines say what happened.
+    logging.getLogger("cflib").setLevel(logging.DEBUG if getattr(args, "debug", False) else logging.CRITICAL)
+    check_output_dir("--log-dir", args.log_dir)              # before any work (nothing lost later)
     cfg = apply_mode(load_config(args.config), args.passive, args.lam, args.autotune)
     mission = load_mission(args.mission)
     uri, needs_sim = _check_args(args, cfg)
@@ -298,97 +430,76 @@ def run(args, *, on_sim=None) -> int:
     if needs_sim:
         from drivers.sim.world import load_world
         world = load_world(args.world)
-    base = camera_model_from_config(cfg)
-
-    folder = Path(args.log_dir) / datetime.now().strftime("%Y%m%d-%H%M%S-fly")
+    faults = _validate(args, cfg, mission, world)
+    f = _Flight(args, cfg, mission, world, _open_log(args, cfg, mission))
+    f.uri = uri
+    say(f"logging to {f.log.folder}")
+    f.note("log opened", str(f.log.folder), tell=False)
+    signals = FlightSignals(f.stop, cfg["supervisor"]["landed_altitude_m"]).install()
+    flown: dict = {}
+    code = 1
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / "config.yaml").write_text(dump_config(cfg))
-    except OSError as exc:
-        raise UsageError(f"--log-dir {args.log_dir}: cannot write the flight's log there ({exc.strerror or exc})") from None
-    say(f"logging to {folder}")
-
-    stop = FlightStop()
-    signals = FlightSignals(stop, cfg["supervisor"]["landed_altitude_m"]).install()
-    sim = camera = mocap = observer = link = truth = None
-    rows: list[dict] = []
-    events: list[dict] = []
-    info: dict = {}
-    summary: dict = {"mission_complete": False, "end_reason": "not flown"}
-    try:
-        if needs_sim:
-            sim = _build_sim(cfg, uri, world, args.seed)
-            uri = sim.uri
-            truth = SimTruth(sim)
-            truth.start()
-            if on_sim is not None:
-                on_sim(sim)
-        camera, cam_model = _open_camera(args, cfg, base, world, sim)
-        if args.mocap != "none":
-            mocap = _open_mocap(args.mocap, cfg, sim)
-        from ui.observer import make_observer, resolve_viewer_mode
-        observer = make_observer(resolve_viewer_mode(args.viewer, cfg, "serve"), args.rrd or str(folder / "flight.rrd"),
-                                 cfg=cfg, camera=cam_model,
-                                 floor_image=world.floor_gray if world is not None else None,
-                                 floor_resolution_m=world.resolution_m if world is not None else None,
-                                 floor_origin_m=world.origin_m if world is not None else None,
-                                 waypoints_xy_m=mission.waypoints_xy_m, app_id="groundstation-fly")
+        _open_devices(f, faults, on_sim)
         try:
-            link = CrazyflieLink.connect(uri, link_config)
+            f.link = CrazyflieLink.connect(f.uri, link_config)
         except LinkError as exc:
-            summary = {**summary, "end_reason": f"connect: {exc}"}
-            say(str(exc))
+            flown = {"end_reason": f"connect: {exc}"}
             return 1
         signals.armed = True                        # from here on a signal lands, it never raises
-        say(f"connected to {uri} in {link.connect_s:.2f} s")
+        f.note(f"connected to {f.uri} in {f.link.connect_s:.2f} s")
         try:
-            summary = _fly_connected(link, args, cfg, cam_model, mission, world, camera, mocap, observer, stop,
-                                     rows, events, info)
+            flown = _fly_connected(f)
         except LinkError as exc:               # lost for good, or refused before the take-off
-            summary = {**summary, "end_reason": str(exc)}
-            say(str(exc))
-        _section, lost_why = _link_report(link)
-        if lost_why is not None:
-            summary["end_reason"] = lost_why
-        s = summary
-        if "frames" in s:
-            print(f"groundstation fly: {s['end_reason'] or s['final_state']}, {s['frames']} frames, "
-                  f"tracked {100 * s['tracked_fraction']:.1f} %, {s['flight_time_s']:.1f} s; log {folder}",
-                  flush=True)
-        else:
-            print(f"groundstation fly: {s['end_reason']}; log {folder}", flush=True)
-        return 0 if summary.get("mission_complete") else 1
+            flown = {**flown, "end_reason": f"refused: {exc}" if "pre-flight check" in str(exc) else str(exc)}
+        code = 0 if flown.get("mission_complete") else 1
+        return code
     except FlightInterrupted as exc:
-        summary = {**summary, "end_reason": str(exc)}
-        say(str(exc))
+        flown = {**flown, "end_reason": str(exc)}
         return 1
     except UsageError as exc:
-        summary = {**summary, "end_reason": f"refused: {exc}"}
+        flown = {**flown, "end_reason": f"refused: {exc}"}
+        code = 2                                # main() prints the one line
         raise
     except BaseException as exc:
-        summary = {**summary, "end_reason": f"error: {type(exc).__name__}: {exc}"}
+        flown = {**flown, "end_reason": f"error: {type(exc).__name__}: {exc}"}
         raise
     finally:
         signals.armed = True                    # closing must not be cut short either
-        if truth is not None:
-            _let_sim_settle(sim, SIM_SETTLE_S)
-            truth.close()
-        section, lost_why = _link_report(link)
-        summary.setdefault("flight_events", events)
-        summary.update({"link": section, "preflight": info, "state_source": args.state,
-                        "final_goal_distance_m": _goal_distance(mission, sim, mocap, truth)})
-        if truth is not None:
-            summary["sim_vehicle"] = truth.summary()
-        try:
-            _write_log(folder, summary, rows, truth.rows if truth is not None else [])
-        except OSError as exc:
-            say(f"cannot write the log to {folder}: {exc}")
-        for part in (observer, camera, mocap):
+        if f.schedule is not None:
+            f.schedule.close()
+        if f.truth is not None:
+            _let_sim_settle(f.sim, SIM_SETTLE_S)
+            f.truth.close()
+        summary = _summary(f, flown)
+        for part in (f.observer, f.gated, f.mocap):
             if part is not None:
                 try:
                     part.close()
                 except Exception as exc:      # closing must not hide the flight's own error
                     say(f"closing {type(part).__name__}: {exc}")
-        if sim is not None:
-            sim.stop()
+        if f.video is not None:
+            f.video.close()
+            summary["video"] = f.video.stats()
+        f.note("end", summary["end_reason"], tell=False)
+        try:
+            f.log.close(summary)
+            if f.truth is not None:
+                _write_csv(f.log.folder / "sim_truth.csv", f.truth.rows)
+        except OSError as exc:
+            say(f"cannot write the log to {f.log.folder}: {exc}")
+        if f.sim is not None:
+            f.sim.stop()
         signals.restore()
+        _say_result(summary, f.log.folder, code)
+
+
+def _say_result(s: dict, folder: Path, code: int) -> None:
+    """The last lines: the result on stdout; when it ended early, the reason on stderr."""
+    if "frames" in s:
+        print(f"groundstation fly: {s['end_reason'] or s.get('final_state', '')}, {s['frames']} frames, "
+              f"tracked {100 * s['tracked_fraction']:.1f} %, {s.get('flight_time_s', 0.0):.1f} s; log {folder}",
+              flush=True)
+    else:
+        print(f"groundstation fly: {s['end_reason']}; log {folder}", flush=True)
+    if code == 1 and not s.get("mission_complete"):
+        say(f"ended early: {s['end_reason']}")

@@ -176,6 +176,16 @@ class Battery:
         self.soc -= dt_s / self._flight_time_s * (1.0 if thrusting else self._rest_drain)
         self.vbat = _ocv(self.soc) - (self._sag_v if thrusting else 0.0)
 
+    def drain_to(self, volts_loaded: float) -> float:
+        """Fault (battery-low): drain until the voltage under load is `volts_loaded` (never
+        charges, never below empty); returns the voltage under load now."""
+        lo, hi = 0.0, 1.0
+        for _ in range(40):                     # invert the open-circuit curve (monotonic)
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if _ocv(mid) - self._sag_v < volts_loaded else (lo, mid)
+        self.soc = min(self.soc, hi)
+        return _ocv(self.soc) - self._sag_v
+
     def pm_state(self, param: Callable[[str], float]) -> int:
         """pm.state: 0 on battery, 3 low, 4 critically low (shut down)."""
         if self.vbat < param("pm.criticalLowVoltage"):

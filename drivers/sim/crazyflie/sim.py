@@ -220,6 +220,16 @@ class SimCrazyflie:
         with self._lock:
             self.wire.restore()
 
+    def set_gust(self, vx_mps: float, vy_mps: float) -> None:
+        """Fault: the air moves at (vx, vy) m/s in {W} and carries the vehicle (drivers/sim/vehicle.py)."""
+        with self._lock:
+            self.vehicle.gust_mps = np.array([vx_mps, vy_mps], float)
+
+    def set_battery_under(self, volts_loaded: float) -> float:
+        """Fault: the battery falls to `volts_loaded` under load (firmware.Battery.drain_to)."""
+        with self._lock:
+            return self.battery.drain_to(volts_loaded)
+
     def reboot(self) -> None:
         """Power-cycle: clears Locked and every volatile state; the vehicle stays where it is."""
         with self._lock:
