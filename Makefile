@@ -18,7 +18,8 @@ test: install
 	$(BIN)/python -m pytest -q
 
 # The paper's first claim, in one minute: the same 10 m mission over a floor whose straight line
-# is feature-poor, flown passively (goal velocity alone) and actively (the potential field).
+# is feature-poor, flown passively (goal velocity alone) and actively (the potential field);
+# then a mock flight of arena_home (prints its log folder and the command that opens its recording).
 DEMO_WORLD := configs/worlds/paper_plain_strip.yaml
 DEMO_MISSION := configs/missions/paper_plain_strip.yaml
 demo: install
@@ -26,6 +27,8 @@ demo: install
 	$(BIN)/groundstation sim --world $(DEMO_WORLD) --mission $(DEMO_MISSION) --state vo --out logs/demo/active --rrd logs/demo/active/flight.rrd
 	$(BIN)/groundstation bench
 	@echo "pictures: logs/demo/passive/report.png logs/demo/active/report.png; recording: logs/demo/active/flight.rrd"
+	@echo "a mock flight in real time: the real cflib over UDP to the simulated Crazyflie, arena_home's waypoints"
+	$(BIN)/groundstation fly --sim --world configs/worlds/arena_home.yaml --mission configs/missions/arena_home.yaml --viewer none --log-dir logs/demo/flights
 
 bench: install
 	$(BIN)/groundstation bench --json

@@ -60,6 +60,9 @@ def main() -> int:
     ap.add_argument("--viewer", default="serve", choices=("serve", "none"))
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--keep", help="keep the log folder under this folder")
+    ap.add_argument("--no-jitter", action="store_true",
+                    help="sim_camera.latency_jitter_ms 0: deliveries 33 ms apart, as a capture card's are "
+                         "(the jitter of the simulated latency bunches two deliveries into one step)")
     args = ap.parse_args()
 
     from drivers.crazyflie.link import CrazyflieLink
@@ -76,7 +79,8 @@ def main() -> int:
     leg_s = np.hypot(gx - world.start[0], gy - world.start[1]) / 0.4 + 4.0
     mission = _mission(tmp / "bench_mission.yaml", base_mission, max(2, int(args.seconds / leg_s) + 2), world.start)
     cfg = tmp / "bench.yaml"
-    cfg.write_text(f"flight:\n  max_flight_s: {args.seconds}\nsim_camera:\n  stamp: delivery\n")
+    cfg.write_text(f"flight:\n  max_flight_s: {args.seconds}\nsim_camera:\n  stamp: delivery\n"
+                   + ("  latency_jitter_ms: 0.0\n" if args.no_jitter else ""))
 
     # Instruments, on the link of this flight only: the streamer's trace of what it sent, and
     # the hand-over time of every command.
@@ -143,6 +147,7 @@ def main() -> int:
     result = {
         "exit": code, "end_reason": summary.get("end_reason"), "flight_s": round(summary.get("duration_s", 0.0), 1),
         "wall_s": round(wall_s, 1), "world": Path(args.world).stem, "viewer": args.viewer,
+        "latency_jitter": not args.no_jitter,
         "flying_steps": len(flying), "frames_processed": len(seqs),
         "grab_to_setpoint_ms": {"median": round(_percentile(lat, 50), 2), "p99": round(_percentile(lat, 99), 2),
                                 "max": round(max(lat), 2) if lat else None, "n": len(lat)},
@@ -166,6 +171,7 @@ def main() -> int:
         return 0
     g = result["grab_to_setpoint_ms"]
     print(f"mock flight over {result['world']}: {result['flight_s']} s ({result['end_reason']}), viewer {args.viewer}, "
+          f"simulated latency jitter {'on' if result['latency_jitter'] else 'off'}, "
           f"load {result['load_avg_start_end'][0]} -> {result['load_avg_start_end'][1]} on {result['cpus']} CPUs")
     print(f"grab -> setpoint sent: median {g['median']} ms, p99 {g['p99']} ms, max {g['max']} ms over {g['n']} "
           f"steps (grab -> hand-over median {result['grab_to_handover_ms']['median']} ms, hand-over -> sent "

@@ -16,8 +16,6 @@ from pathlib import Path
 
 import pytest
 
-from helpers import wait_until
-
 ROOT = Path(__file__).resolve().parent.parent
 WORLD = ROOT / "configs/worlds/test_gap_detour.yaml"
 ON_THE_FLOOR_M = 0.05

@@ -1,7 +1,8 @@
 """The devices of `fly` and `check`, opened from URIs (shared by both composition roots).
 
 - `build_sim`: the simulated Crazyflie served in this process (mock mode), at the world's start.
-- `open_camera_chain`: source -> `TeeCamera` (every delivered frame to the flight's video log,
+- `open_camera_chain`: source (the simulated camera on its own grab thread,
+  drivers/sim/grabbed_camera.py, or a real one) -> `TeeCamera` (every delivered frame to the flight's video log,
   before the gate) -> `GatedCamera` (the signal gate, in mock mode too: a mock flight runs the
   code path of a real one). Returns the parts and the camera model of the delivered frames.
 - `open_any_mocap`: a real system through drivers.mocap (worker process, bounded waits), or a
@@ -70,9 +71,10 @@ def open_camera_chain(spec: str, cfg: dict, base: CameraModel, world, sim, seed:
     from drivers.signal_gate import GatedCamera, SignalGate
     sim_source = None
     if spec == "sim":
-        from drivers.sim.camera import SimCamera, SimCameraParams, SimCameraSource
+        from drivers.sim.camera import SimCamera, SimCameraParams
+        from drivers.sim.grabbed_camera import GrabbedSimCamera
         cam = SimCamera(world, base, SimCameraParams.from_config(cfg), seed=seed)
-        source = sim_source = SimCameraSource(cam, _SimPoseAt(sim))
+        source = sim_source = GrabbedSimCamera(cam, _SimPoseAt(sim))     # its own grab thread, as a real one
         model = base
     else:
         from drivers.camera import CaptureError, CaptureSettings, open_camera

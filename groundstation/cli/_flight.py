@@ -15,14 +15,17 @@
   vertical speed, motor mode, firmware supervisor state) for `sim_truth.csv` and the summary:
   did it end on the floor with its motors stopped under control, or did it fall?
 - `_SimPoseAt`: the simulated camera's pose source.
+- small helpers of the summary: `_link_report`, `_goal_distance`, `_let_sim_settle`, `_write_csv`.
 """
 from __future__ import annotations
 
+import csv
 import math
 import os
 import signal
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -208,3 +211,52 @@ class SimTruth(threading.Thread):
                 "max_z_m": round(max(r["z_m"] for r in rows), 3),
                 "motors_off_z_m": None if off_z is None else round(off_z, 3),
                 "max_descent_mps": round(max([0.0] + [-r["vz_mps"] for r in rows if r["mode"] != "off"]), 3)}
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    if rows:
+        with open(path, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+
+
+def _link_report(link) -> tuple[dict, str | None]:
+    """The summary's `link` section and, after a loss, the end reason that says what happened."""
+    if link is None:
+        return {}, None
+    from drivers.crazyflie.link import LOST_NOTE
+    h = link.health()
+    section = {"uri": link.uri, "connect_s": round(link.connect_s, 3), "losses": link.losses,
+               "latency_ms": h.latency_ms, "ping_loss": h.ping_loss}
+    if not link.losses:
+        return section, None
+    last = link.losses[-1]
+    if last["outcome"] == "reconnected":
+        why = f"link lost ({last['reason']}); reconnected after {last['reconnected_after_s']:.2f} s and landed"
+    else:
+        why = (f"link lost ({last['reason']}); not back within {link.config.reconnect_window_s:g} s of the last "
+               f"packet: {LOST_NOTE}")
+    return section, why
+
+
+def _goal_distance(mission, sim, mocap, truth: SimTruth | None) -> float | None:
+    """Final distance to the mission's last waypoint: the true position in mock mode, else mocap's."""
+    goal = np.asarray(mission.waypoints_xy_m[-1], float)
+    if sim is not None:
+        xy = sim.vehicle_state().position_m[:2]
+    elif mocap is not None and mocap.latest() is not None:
+        xy = mocap.latest().position_m[:2]
+    else:
+        return None
+    return round(float(np.hypot(*(np.asarray(xy, float) - goal))), 4)
+
+
+def _let_sim_settle(sim, timeout_s: float) -> None:
+    """Wait (bounded) until the simulated vehicle is on the floor with its motors off."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        st = sim.vehicle_state()
+        if st.mode == "off" and st.position_m[2] < 0.02:
+            return
+        time.sleep(0.05)

@@ -40,17 +40,17 @@ them), camera.avi + camera_frames.csv, flight.rrd, summary.json, and in mock mod
 """
 from __future__ import annotations
 
-import csv
 import logging
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from groundstation.camera_model import CameraModel
 from groundstation.cli import UsageError
 from groundstation.cli._devices import build_sim, open_any_mocap, open_camera_chain
-from groundstation.cli._flight import FlightInterrupted, FlightSignals, LinkVehicle, SimTruth, _SimPoseAt, say
+from groundstation.cli._flight import (FlightInterrupted, FlightSignals, LinkVehicle, SimTruth, _SimPoseAt, _goal_distance,
+                                      _let_sim_settle, _link_report, _write_csv, say)
 from groundstation.cli._modes import add_mode_arguments, apply_mode
 from groundstation.config import dump_config, load_config
 from groundstation.flight import FlightStop
@@ -65,6 +65,8 @@ SIM_SETTLE_S = 3.0              # mock mode, at the end: let the simulated vehic
                                 # link: the firmware stops the motors 2 s after its last setpoint), so that
                                 # sim_truth.csv shows what the drone did
 FLOW_SETTLE_S = 1.0             # ours: after a reset with a Flow deck (no variance to watch)
+GIL_SWITCH_S = 0.001            # ours: in flight, a thread holding the GIL (viewer, writers, simulator) hands it to
+                                # the loop's thread within 1 ms instead of Python's 5 ms (grab -> setpoint p99)
 
 
 def add_arguments(p) -> None:
@@ -89,14 +91,6 @@ def add_arguments(p) -> None:
                    help="mock mode: inject a fault T s after the take-off, for DUR s (default: to the end); "
                         "repeatable. KIND: camera-dropout, camera-snow, camera-frozen, mocap-dropout, link-cut, "
                         "link-refuse, packet-loss=P, battery-low, gust=VX,VY (drivers/sim/faults.py)")
-
-
-def _write_csv(path: Path, rows: list[dict]) -> None:
-    if rows:
-        with open(path, "w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows(rows)
 
 
 def _wait_pose(mocap, timeout_s: float, max_age_s: float) -> Pose | None:
@@ -229,37 +223,6 @@ def _fly_connected(f: _Flight) -> dict:
         return result.summary
 
 
-def _link_report(link) -> tuple[dict, str | None]:
-    """The summary's `link` section and, after a loss, the end reason that says what happened."""
-    if link is None:
-        return {}, None
-    from drivers.crazyflie.link import LOST_NOTE
-    h = link.health()
-    section = {"uri": link.uri, "connect_s": round(link.connect_s, 3), "losses": link.losses,
-               "latency_ms": h.latency_ms, "ping_loss": h.ping_loss}
-    if not link.losses:
-        return section, None
-    last = link.losses[-1]
-    if last["outcome"] == "reconnected":
-        why = f"link lost ({last['reason']}); reconnected after {last['reconnected_after_s']:.2f} s and landed"
-    else:
-        why = (f"link lost ({last['reason']}); not back within {link.config.reconnect_window_s:g} s of the last "
-               f"packet: {LOST_NOTE}")
-    return section, why
-
-
-def _goal_distance(mission, sim, mocap, truth: SimTruth | None) -> float | None:
-    """Final distance to the mission's last waypoint: the true position in mock mode, else mocap's."""
-    goal = np.asarray(mission.waypoints_xy_m[-1], float)
-    if sim is not None:
-        xy = sim.vehicle_state().position_m[:2]
-    elif mocap is not None and mocap.latest() is not None:
-        xy = mocap.latest().position_m[:2]
-    else:
-        return None
-    return round(float(np.hypot(*(np.asarray(xy, float) - goal))), 4)
-
-
 def _check_args(args, cfg: dict) -> tuple[str, bool]:
     """(uri, whether the simulated Crazyflie is served here); UsageError for what cannot fly."""
     if args.sim:
@@ -277,16 +240,6 @@ def _check_args(args, cfg: dict) -> tuple[str, bool]:
         raise UsageError("--sim / --camera sim / --mocap sim fly the simulated Crazyflie: give --world W.yaml "
                          "(with --sim, or --uri udp://HOST:PORT), or real devices for all three")
     return uri, needs_sim
-
-
-def _let_sim_settle(sim, timeout_s: float) -> None:
-    """Wait (bounded) until the simulated vehicle is on the floor with its motors off."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        st = sim.vehicle_state()
-        if st.mode == "off" and st.position_m[2] < 0.02:
-            return
-        time.sleep(0.05)
 
 
 def _validate(args, cfg: dict, mission, world) -> list:
@@ -436,6 +389,8 @@ def run(args, *, on_sim=None) -> int:
     say(f"logging to {f.log.folder}")
     f.note("log opened", str(f.log.folder), tell=False)
     signals = FlightSignals(f.stop, cfg["supervisor"]["landed_altitude_m"]).install()
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(GIL_SWITCH_S)
     flown: dict = {}
     code = 1
     try:
@@ -490,16 +445,22 @@ def run(args, *, on_sim=None) -> int:
         if f.sim is not None:
             f.sim.stop()
         signals.restore()
+        sys.setswitchinterval(switch)
         _say_result(summary, f.log.folder, code)
 
 
 def _say_result(s: dict, folder: Path, code: int) -> None:
-    """The last lines: the result on stdout; when it ended early, the reason on stderr."""
+    """The last lines: the result and the command that opens the recording on stdout; when it
+    ended early, the reason on stderr."""
     if "frames" in s:
         print(f"groundstation fly: {s['end_reason'] or s.get('final_state', '')}, {s['frames']} frames, "
               f"tracked {100 * s['tracked_fraction']:.1f} %, {s.get('flight_time_s', 0.0):.1f} s; log {folder}",
               flush=True)
     else:
         print(f"groundstation fly: {s['end_reason']}; log {folder}", flush=True)
+    rrd = folder / "flight.rrd"
+    if rrd.exists():
+        viewer = Path(sys.executable).parent / "rerun"
+        print(f"groundstation fly: open its recording: {viewer if viewer.exists() else 'rerun'} {rrd}", flush=True)
     if code == 1 and not s.get("mission_complete"):
         say(f"ended early: {s['end_reason']}")
