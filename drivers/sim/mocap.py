@@ -108,15 +108,23 @@ class SimMocap:
     def poll(self, t_s: float) -> Pose | None:
         """The newest pose that has arrived by `t_s` (measured at or before t_s - latency_s),
         stamped with its measurement time; None before the first arrival."""
+        self.poll_arrived(t_s)
+        return self._latest
+
+    def poll_arrived(self, t_s: float) -> list[Pose]:
+        """Like `poll`, but every pose that arrived since the last call, oldest first (a client
+        woken late still receives every frame, as a real one reading its socket does)."""
         while self._t_of(self._k) <= t_s + 1e-12:
             t_k = self._t_of(self._k)
             self._k += 1
             pose = self._measure(t_k)
             if pose is not None:
                 self._pending.append((t_k + self.latency_s, pose))
+        out = []
         while self._pending and self._pending[0][0] <= t_s + 1e-12:
             self._latest = self._pending.popleft()[1]
-        return self._latest
+            out.append(self._latest)
+        return out
 
     def next_event_s(self) -> float:
         """When `poll` next has something to do: the next measurement or the next arrival."""
@@ -227,11 +235,12 @@ class SimMocapSource(MocapSource):
             if delay > 0 and self._stop.wait(delay):
                 return
             with self._lock:
-                pose = self.mocap.poll(self.clock())
-            if pose is not None and pose.t_s != last:
-                last = pose.t_s
-                self._frame(self.clock())
-                self._push(pose)
+                poses = self.mocap.poll_arrived(self.clock())
+            for pose in poses:                  # every frame, also after the thread was starved
+                if pose.t_s != last:
+                    last = pose.t_s
+                    self._frame(self.clock())
+                    self._push(pose)
 
 
 class SimStreamSource(MocapSource):
