@@ -137,7 +137,8 @@ def test_log_readers_skip_a_cut_last_line(tmp_path):
     (["--fault", "gust=9,0@2"], "at most 5"),
     (["--fault", "battery-low@2:3"], "takes no duration"),
     (["--fault", "camera-dropout@nan"], "finite"),
-], ids=["syntax", "kind", "value", "probability", "gust", "duration", "nan"])
+    (["--seed", "-1"], "--seed"),
+], ids=["syntax", "kind", "value", "probability", "gust", "duration", "nan", "seed"])
 def test_fly_refuses_bad_input_in_one_line_before_anything_connects(tmp_path, extra, expected):
     r = _gs("fly", "--sim", "--world", WORLD, "--viewer", "none", "--log-dir", tmp_path / "logs",
             "--mission", FAULTS_MISSION, *extra)

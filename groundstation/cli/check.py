@@ -304,6 +304,8 @@ def run(args) -> int:
     from groundstation.mission import load_mission
     logging.getLogger("cflib").setLevel(logging.CRITICAL)     # our lines say what failed
     logging.getLogger("drivers.crazyflie").setLevel(logging.ERROR)
+    if not 0 <= args.seed < 2**32:
+        raise UsageError(f"--seed: expected an integer in [0, 2**32), got {args.seed}")
     cfg = load_config(args.config)
     s = CheckSettings.from_config(cfg)
     plan = _plan(args, cfg)

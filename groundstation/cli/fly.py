@@ -374,6 +374,8 @@ def run(args, *, on_sim=None) -> int:
     # cflib logs every link error with its whole traceback (dozens while a refused link is
     # retried, up to three times per connect); the link's own lines say what happened.
     logging.getLogger("cflib").setLevel(logging.DEBUG if getattr(args, "debug", False) else logging.CRITICAL)
+    if not 0 <= args.seed < 2**32:
+        raise UsageError(f"--seed: expected an integer in [0, 2**32), got {args.seed}")
     check_output_dir("--log-dir", args.log_dir)              # before any work (nothing lost later)
     cfg = apply_mode(load_config(args.config), args.passive, args.lam, args.autotune)
     mission = load_mission(args.mission)
