@@ -24,6 +24,7 @@ The machine's load average is printed with the figures: on a shared 2-core machi
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -107,7 +108,8 @@ def main() -> int:
     try:
         fargs = build_parser().parse_args(["fly", "--sim", "--world", args.world, "--mission", str(mission),
                                            "--config", str(cfg), "--viewer", args.viewer, "--log-dir", str(parent)])
-        code = fly.run(fargs)
+        with contextlib.redirect_stdout(sys.stderr if args.json else sys.stdout):   # --json: one object on stdout
+            code = fly.run(fargs)
     finally:
         CrazyflieLink.connect = classmethod(original_connect)
     wall_s = time.monotonic() - t_wall

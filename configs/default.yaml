@@ -185,7 +185,7 @@ flight:                    # groundstation fly (groundstation/flight.py) and gro
 log:                       # the flight log of groundstation fly: logs/<UTC date-time>_<mission>/ (ui/flightlog.py, ui/videolog.py)
   flush_period_s: 0.5      # ours: telemetry rows reach the disk at least this often (events at once): a kill -9 loses at most this much
   fsync: true              # ours: each flush is also fsync'ed, so a power cut loses no more than a kill
-  video: true              # ours: camera.avi, every frame as the camera delivered it (MJPG), for groundstation replay
+  video: true              # ours: camera.avi, every frame as the camera delivered it (MJPG), for groundstation replay; its encoder thread runs viz.worker_nice nicer than the loop
   video_jpeg_quality: 75   # ours: the video's best JPEG quality (46 KiB a noisy 720x480 frame over the home arena, 78 KiB over gravel)
   video_min_jpeg_quality: 40   # ours: ...lowered toward this while frames exceed video_max_kib_per_frame (ui/videolog.py)
   video_max_kib_per_frame: 50  # ours: 50 KiB x 30 Hz = 92 MB/min: with the recording, the folder stays under 150 MB/min on any floor

@@ -2,8 +2,9 @@
 survives a crash (`camera.avi`), plus the frames' own stamps (`camera_frames.csv`).
 
 `VideoLog.frame(frame)` (on the loop's thread) only appends to a bounded queue; a worker
-thread encodes each frame as JPEG (`cv2.imencode`) and appends it to the file. A full queue
-drops its oldest frame and counts it (`dropped`): the loop never waits for the disk.
+thread (`nice` lower in priority, like the viewer's) encodes each frame as JPEG
+(`cv2.imencode`) and appends it to the file. A full queue drops its oldest frame and counts it
+(`dropped`): the loop never waits for the disk.
 
 Size. A frame with sensor noise over a fine texture is expensive: measured on simulated 720x480
 frames (noise σ 3) at quality 75, 46 KiB over the home arena's floor but 78 KiB over gravel
@@ -105,8 +106,9 @@ class VideoLog:
 
     def __init__(self, folder: str | Path, rate_hz: float, jpeg_quality: int = 75, queue_size: int = 60,
                  patch_period_s: float = 0.5, max_bytes_per_frame: int = 50 * 1024, min_jpeg_quality: int = 40,
-                 clock: Callable[[], float] = time.monotonic):
+                 nice: int = 0, clock: Callable[[], float] = time.monotonic):
         self.folder = Path(folder)
+        self.nice = int(nice)
         self.rate_hz, self.patch_period_s = rate_hz, patch_period_s
         self.max_quality, self.min_quality = int(jpeg_quality), min(int(min_jpeg_quality), int(jpeg_quality))
         self.quality = self.max_quality
@@ -141,6 +143,12 @@ class VideoLog:
         os.write(self._index_fd, b"index,seq,t_s,jpeg_quality\n")
 
     def _run(self) -> None:
+        if self.nice > 0:                       # Linux: per thread; the loop keeps the CPU first
+            try:
+                tid = threading.get_native_id()
+                os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + self.nice))
+            except (AttributeError, OSError):
+                pass
         last_patch = self.clock()
         lines: list[str] = []
         while True:

@@ -312,7 +312,8 @@ def _open_devices(f: _Flight, faults: list, on_sim) -> None:
         from ui.videolog import VideoLog
         lg = cfg["log"]
         f.video = VideoLog(f.log.folder, cfg["camera"]["rate_hz"], lg["video_jpeg_quality"], lg["video_queue_frames"],
-                           lg["flush_period_s"], lg["video_max_kib_per_frame"] * 1024, lg["video_min_jpeg_quality"])
+                           lg["flush_period_s"], lg["video_max_kib_per_frame"] * 1024, lg["video_min_jpeg_quality"],
+                           nice=cfg["viz"]["worker_nice"])
     from ui.observer import make_observer, resolve_viewer_mode
     lg = cfg["log"]                                # flights: camera.avi holds the whole frames
     viz_cfg = {**cfg, "viz": {**cfg["viz"], "image_scale": lg["viewer_image_scale"],
