@@ -44,6 +44,8 @@ class TeeCamera:
         self.source = source
         self.sinks: list = []
         self.frames = 0
+        self.last_seq: int | None = None        # the source's own count of frames (a gap: frames it dropped as stale)
+        self.last_t_s: float | None = None
         self.last_shape: tuple | None = None
         self.last_dtype: str | None = None
 
@@ -51,6 +53,7 @@ class TeeCamera:
         frame = self.source.read(timeout_s)
         if frame is not None:
             self.frames += 1
+            self.last_seq, self.last_t_s = frame.seq, frame.t_s
             self.last_shape, self.last_dtype = frame.image.shape, str(frame.image.dtype)
             for sink in list(self.sinks):
                 try:

@@ -101,16 +101,24 @@ def add_arguments(p) -> None:
 
 # ---- watching and judging open devices (also fly's pre-flight) ---------------------------------
 def watch_camera(tee, gated, seconds: float, stop=None) -> dict:
-    """Read frames through the gate for `seconds`; what was delivered and what the gate passed."""
+    """Read frames through the gate for `seconds`; what was delivered and what the gate passed.
+    The rate is the camera's own: its frames' sequence numbers and stamps over the watch, so a
+    reader that was late (a busy machine) does not make a slow camera of a good one."""
     c0 = gated.gate.counts
     checked0, passed0, rejected0 = c0.checked, c0.passed, dict(c0.rejected)
     frames0 = tee.frames
+    first = None
     t0 = time.monotonic()
     while time.monotonic() - t0 < seconds and not (stop is not None and stop.is_set()):
         gated.read(0.1)
+        if first is None and tee.last_seq is not None and tee.frames > frames0:
+            first = (tee.last_seq, tee.last_t_s)
     dt = max(1e-6, time.monotonic() - t0)
     c = gated.gate.counts
-    return {"frames": tee.frames - frames0, "seconds": dt, "checked": c.checked - checked0,
+    rate = None
+    if first is not None and tee.last_seq is not None and tee.last_t_s > first[1]:
+        rate = (tee.last_seq - first[0]) / (tee.last_t_s - first[1])
+    return {"frames": tee.frames - frames0, "seconds": dt, "rate_hz": rate, "checked": c.checked - checked0,
             "passed": c.passed - passed0, "rejected": {k: v - rejected0.get(k, 0) for k, v in c.rejected.items()
                                                        if v - rejected0.get(k, 0)},
             "shape": tee.last_shape, "dtype": tee.last_dtype}
@@ -119,7 +127,7 @@ def watch_camera(tee, gated, seconds: float, stop=None) -> dict:
 def judge_camera(w: dict, s: CheckSettings) -> Part:
     if w["frames"] == 0:
         return Part("camera", False, f"no frame within {w['seconds']:.1f} s", {"rate_hz": 0.0, "frames": 0})
-    rate = w["frames"] / w["seconds"]
+    rate = w["rate_hz"] if w.get("rate_hz") is not None else w["frames"] / w["seconds"]
     share = w["passed"] / w["checked"] if w["checked"] else 0.0
     h, wd = w["shape"][:2]
     fmt = "BGR" if len(w["shape"]) == 3 else "grey"
