@@ -188,7 +188,7 @@ log:                       # the flight log of groundstation fly: logs/<UTC date
   video: true              # ours: camera.avi, every frame as the camera delivered it (MJPG), for groundstation replay; its encoder thread runs viz.worker_nice nicer than the loop
   video_jpeg_quality: 75   # ours: the video's best JPEG quality (46 KiB a noisy 720x480 frame over the home arena, 78 KiB over gravel)
   video_min_jpeg_quality: 40   # ours: ...lowered toward this while frames exceed video_max_kib_per_frame (ui/videolog.py)
-  video_max_kib_per_frame: 50  # ours: 50 KiB x 30 Hz = 92 MB/min: with the recording, the folder stays under 150 MB/min on any floor
+  video_max_kib_per_frame: 44  # ours: 44 KiB x 30 Hz = 81 MB/min at most; with the recording (47.8 MB/min over arena_home, bench/bench_flight.py) the folder stays under 150 MB/min with room for busier floors (measured 120 MB/min in all)
   video_queue_frames: 60   # ours: frames waiting for the encoder (2 s at 30 Hz); a full queue drops the oldest (counted in the summary)
   viewer_image_scale: 0.5  # ours: in flights the live view and flight.rrd get the camera image at this scale (camera.avi has it whole): ~14 instead of ~50 KiB a frame
   viewer_jpeg_quality: 60  # ours: JPEG quality of that image (viz.jpeg_quality's role, for flights): 9-20 KiB a frame

@@ -205,6 +205,48 @@ def test_link_cut_for_good_is_reported_as_what_the_drone_does(tmp_path):
     assert holder["sim"].supervisor_state() == "Locked"
 
 
+class _DeadSocket:
+    """The simulated Crazyflie's socket, its receive failing as no datagram can make it (its
+    receive thread dies: `sim.failed`, as in tests/test_sim_crazyflie_packets.py)."""
+
+    def __init__(self, real):
+        self.real = real
+
+    def recvfrom(self, _n):
+        raise RuntimeError("receive failed")
+
+    def __getattr__(self, name):
+        return getattr(self.real, name)
+
+
+def test_a_simulated_crazyflie_that_dies_in_flight_is_the_end_reason(tmp_path):
+    """The simulator's own failure (SimCrazyflieFailed) is what the flight reports, not the
+    silent link that follows; exit 1, the log and its summary are written."""
+    from groundstation.cli import fly
+    holder: dict = {}
+
+    def kill_when_flying(sim):
+        holder["sim"] = sim
+
+        def watch():
+            deadline = time.monotonic() + 60.0
+            while time.monotonic() < deadline and sim.vehicle_state().position_m[2] < 0.8:
+                time.sleep(0.05)
+            with sim._lock:
+                sim.wire.sock = _DeadSocket(sim.wire.sock)
+        threading.Thread(target=watch, daemon=True).start()
+
+    code = fly.run(_args(tmp_path, "--sim", "--world", str(WORLD), "--mission", str(short_mission(tmp_path))),
+                   on_sim=kill_when_flying)
+    summary, truth = _log(tmp_path / "logs")
+    assert code == 1
+    assert holder["sim"].failed is not None and "receive failed" in holder["sim"].failed
+    assert summary["end_reason"].startswith("the simulated Crazyflie failed:") and "receive failed" in summary["end_reason"]
+    assert not summary["mission_complete"] and max(float(r["z_m"]) for r in truth) > 0.8
+    names = [e["event"] for e in _fault_events(tmp_path / "logs")]
+    assert "simulated Crazyflie failed" in names and names[-1] == "end"
+
+
 @pytest.mark.parametrize("signals, name, finish", [
     ((signal.SIGINT, signal.SIGINT), "Ctrl-C", "fast"),
     ((signal.SIGTERM,), "SIGTERM", "land"),

@@ -105,7 +105,7 @@ class VideoLog:
     The AVI is opened at the first frame (its size is the delivered frames')."""
 
     def __init__(self, folder: str | Path, rate_hz: float, jpeg_quality: int = 75, queue_size: int = 60,
-                 patch_period_s: float = 0.5, max_bytes_per_frame: int = 50 * 1024, min_jpeg_quality: int = 40,
+                 patch_period_s: float = 0.5, max_bytes_per_frame: int = 44 * 1024, min_jpeg_quality: int = 40,
                  nice: int = 0, clock: Callable[[], float] = time.monotonic):
         self.folder = Path(folder)
         self.nice = int(nice)

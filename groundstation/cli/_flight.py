@@ -182,7 +182,11 @@ class SimTruth(threading.Thread):
             self.sample()
 
     def sample(self) -> None:
-        st = self.sim.vehicle_state()
+        from drivers.sim.crazyflie import SimCrazyflieFailed
+        try:
+            st = self.sim.vehicle_state()
+        except SimCrazyflieFailed:                       # a dead simulator has no state: the rows end there
+            return
         self.rows.append({"t_s": round(self.clock() - self._t0, 3), "x_m": float(st.position_m[0]),
                           "y_m": float(st.position_m[1]), "z_m": float(st.position_m[2]),
                           "vz_mps": float(st.velocity_mps[2]), "yaw_deg": math.degrees(st.yaw_rad),
@@ -243,8 +247,10 @@ def _link_report(link) -> tuple[dict, str | None]:
 def _goal_distance(mission, sim, mocap, truth: SimTruth | None) -> float | None:
     """Final distance to the mission's last waypoint: the true position in mock mode, else mocap's."""
     goal = np.asarray(mission.waypoints_xy_m[-1], float)
-    if sim is not None:
+    if sim is not None and sim.failed is None:
         xy = sim.vehicle_state().position_m[:2]
+    elif truth is not None and truth.rows:               # the simulator died: where it was last seen
+        xy = (truth.rows[-1]["x_m"], truth.rows[-1]["y_m"])
     elif mocap is not None and mocap.latest() is not None:
         xy = mocap.latest().position_m[:2]
     else:
@@ -255,8 +261,12 @@ def _goal_distance(mission, sim, mocap, truth: SimTruth | None) -> float | None:
 def _let_sim_settle(sim, timeout_s: float) -> None:
     """Wait (bounded) until the simulated vehicle is on the floor with its motors off."""
     deadline = time.monotonic() + timeout_s
+    from drivers.sim.crazyflie import SimCrazyflieFailed
     while time.monotonic() < deadline:
-        st = sim.vehicle_state()
+        try:
+            st = sim.vehicle_state()
+        except SimCrazyflieFailed:                       # a dead simulator never settles
+            return
         if st.mode == "off" and st.position_m[2] < 0.02:
             return
         time.sleep(0.05)

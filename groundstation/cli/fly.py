@@ -292,6 +292,8 @@ def _open_devices(f: _Flight, faults: list, on_sim) -> None:
     if world is not None:
         f.sim = build_sim(cfg, f.uri, world, args.seed)
         f.uri = f.sim.uri
+        f.sim.on_failure = lambda why: (f.note("simulated Crazyflie failed", why),
+                                        f.stop.request(f"the simulated Crazyflie failed: {why}"))
         f.truth = SimTruth(f.sim, t0=f.log.t0)
         f.truth.start()
         if on_sim is not None:
@@ -349,6 +351,8 @@ def _summary(f: _Flight, flown: dict) -> dict:
          "tracked_fraction": 0.0, **flown}
     if lost_why is not None:
         s["end_reason"] = lost_why
+    if f.sim is not None and f.sim.failed is not None:      # the cause, not what followed (a silent link)
+        s["end_reason"] = f"the simulated Crazyflie failed: {f.sim.failed}"
     s.setdefault("flight_events", f.events)
     s.update({"mission": mission.name, "link": section, "preflight": f.info, "checks": f.checks,
               "state_source": f.args.state,
@@ -369,6 +373,7 @@ def run(args, *, on_sim=None) -> int:
     """The subcommand. `on_sim(sim)`, if given, is called with the simulated Crazyflie once it
     serves (mock mode; tests and demos inject link faults through it)."""
     from drivers.crazyflie import CrazyflieLink, LinkConfig, LinkError
+    from drivers.sim.crazyflie import SimCrazyflieFailed
     from groundstation.cli._outputs import check_output_dir
     from groundstation.mission import load_mission
 
@@ -411,7 +416,7 @@ def run(args, *, on_sim=None) -> int:
             flown = {**flown, "end_reason": f"refused: {exc}" if "pre-flight check" in str(exc) else str(exc)}
         code = 0 if flown.get("mission_complete") else 1
         return code
-    except FlightInterrupted as exc:
+    except (FlightInterrupted, SimCrazyflieFailed) as exc:   # the simulator's death: reported, exit 1
         flown = {**flown, "end_reason": str(exc)}
         return 1
     except UsageError as exc:
