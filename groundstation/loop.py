@@ -244,7 +244,7 @@ class ClosedLoop:
         map_ms = math.nan
         if frame is not None:
             self._last_frame_arrival = t_s
-            fe = self.tracker.process(frame.image, frame.t_s)
+            fe = self.tracker.process(frame.image, frame.t_s, masked_rows=frame.masked_rows)
             t_exp = self.frame_clock.exposure(frame.t_s, frame.seq)
             odo = self._odometry_update(t_exp, fe)
             if self._planner_params is not None:

@@ -15,14 +15,17 @@
   vertical speed, motor mode, firmware supervisor state) for `sim_truth.csv` and the summary:
   did it end on the floor with its motors stopped under control, or did it fall?
 - `_SimPoseAt`: the simulated camera's pose source.
+- small helpers of the summary: `_link_report`, `_goal_distance`, `_let_sim_settle`, `_write_csv`.
 """
 from __future__ import annotations
 
+import csv
 import math
 import os
 import signal
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -167,19 +170,23 @@ class SimTruth(threading.Thread):
 
     FIELDS = ("t_s", "x_m", "y_m", "z_m", "vz_mps", "yaw_deg", "mode", "supervisor")
 
-    def __init__(self, sim, period_s: float = 0.02, clock=time.monotonic):
+    def __init__(self, sim, period_s: float = 0.02, clock=time.monotonic, t0: float | None = None):
         super().__init__(name="SimTruth", daemon=True)
         self.sim, self.period_s, self.clock = sim, period_s, clock
         self.rows: list[dict] = []
         self._stop_ev = threading.Event()
-        self._t0 = clock()
+        self._t0 = clock() if t0 is None else t0          # the flight log's t0: one time base for both
 
     def run(self) -> None:
         while not self._stop_ev.wait(self.period_s):
             self.sample()
 
     def sample(self) -> None:
-        st = self.sim.vehicle_state()
+        from drivers.sim.crazyflie import SimCrazyflieFailed
+        try:
+            st = self.sim.vehicle_state()
+        except SimCrazyflieFailed:                       # a dead simulator has no state: the rows end there
+            return
         self.rows.append({"t_s": round(self.clock() - self._t0, 3), "x_m": float(st.position_m[0]),
                           "y_m": float(st.position_m[1]), "z_m": float(st.position_m[2]),
                           "vz_mps": float(st.velocity_mps[2]), "yaw_deg": math.degrees(st.yaw_rad),
@@ -208,3 +215,58 @@ class SimTruth(threading.Thread):
                 "max_z_m": round(max(r["z_m"] for r in rows), 3),
                 "motors_off_z_m": None if off_z is None else round(off_z, 3),
                 "max_descent_mps": round(max([0.0] + [-r["vz_mps"] for r in rows if r["mode"] != "off"]), 3)}
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    if rows:
+        with open(path, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+
+
+def _link_report(link) -> tuple[dict, str | None]:
+    """The summary's `link` section and, after a loss, the end reason that says what happened."""
+    if link is None:
+        return {}, None
+    from drivers.crazyflie.link import LOST_NOTE
+    h = link.health()
+    section = {"uri": link.uri, "connect_s": round(link.connect_s, 3), "losses": link.losses,
+               "latency_ms": h.latency_ms, "ping_loss": h.ping_loss}
+    if not link.losses:
+        return section, None
+    last = link.losses[-1]
+    if last["outcome"] == "reconnected":
+        why = f"link lost ({last['reason']}); reconnected after {last['reconnected_after_s']:.2f} s and landed"
+    else:
+        why = (f"link lost ({last['reason']}); not back within {link.config.reconnect_window_s:g} s of the last "
+               f"packet: {LOST_NOTE}")
+    return section, why
+
+
+def _goal_distance(mission, sim, mocap, truth: SimTruth | None) -> float | None:
+    """Final distance to the mission's last waypoint: the true position in mock mode, else mocap's."""
+    goal = np.asarray(mission.waypoints_xy_m[-1], float)
+    if sim is not None and sim.failed is None:
+        xy = sim.vehicle_state().position_m[:2]
+    elif truth is not None and truth.rows:               # the simulator died: where it was last seen
+        xy = (truth.rows[-1]["x_m"], truth.rows[-1]["y_m"])
+    elif mocap is not None and mocap.latest() is not None:
+        xy = mocap.latest().position_m[:2]
+    else:
+        return None
+    return round(float(np.hypot(*(np.asarray(xy, float) - goal))), 4)
+
+
+def _let_sim_settle(sim, timeout_s: float) -> None:
+    """Wait (bounded) until the simulated vehicle is on the floor with its motors off."""
+    deadline = time.monotonic() + timeout_s
+    from drivers.sim.crazyflie import SimCrazyflieFailed
+    while time.monotonic() < deadline:
+        try:
+            st = sim.vehicle_state()
+        except SimCrazyflieFailed:                       # a dead simulator never settles
+            return
+        if st.mode == "off" and st.position_m[2] < 0.02:
+            return
+        time.sleep(0.05)
