@@ -27,3 +27,17 @@ class ManualClock:
 
     def advance(self, dt_s: float) -> None:
         self.t_s += float(dt_s)
+
+
+class BrokenSocket:
+    """A simulated Crazyflie's socket whose receive fails in a way no datagram can cause
+    (outside its packet guard): its receive thread dies and `sim.failed` says why."""
+
+    def __init__(self, real):
+        self.real = real
+
+    def recvfrom(self, _n):
+        raise RuntimeError("receive failed")
+
+    def __getattr__(self, name):
+        return getattr(self.real, name)

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from helpers import BrokenSocket
+
 ROOT = Path(__file__).resolve().parent.parent
 WORLD = ROOT / "configs/worlds/test_gap_detour.yaml"
 ON_THE_FLOOR_M = 0.05
@@ -205,18 +207,6 @@ def test_link_cut_for_good_is_reported_as_what_the_drone_does(tmp_path):
     assert holder["sim"].supervisor_state() == "Locked"
 
 
-class _DeadSocket:
-    """The simulated Crazyflie's socket, its receive failing as no datagram can make it (its
-    receive thread dies: `sim.failed`, as in tests/test_sim_crazyflie_packets.py)."""
-
-    def __init__(self, real):
-        self.real = real
-
-    def recvfrom(self, _n):
-        raise RuntimeError("receive failed")
-
-    def __getattr__(self, name):
-        return getattr(self.real, name)
 
 
 def test_a_simulated_crazyflie_that_dies_in_flight_is_the_end_reason(tmp_path):
@@ -233,7 +223,7 @@ def test_a_simulated_crazyflie_that_dies_in_flight_is_the_end_reason(tmp_path):
             while time.monotonic() < deadline and sim.vehicle_state().position_m[2] < 0.8:
                 time.sleep(0.05)
             with sim._lock:
-                sim.wire.sock = _DeadSocket(sim.wire.sock)
+                sim.wire.sock = BrokenSocket(sim.wire.sock)
         threading.Thread(target=watch, daemon=True).start()
 
     code = fly.run(_args(tmp_path, "--sim", "--world", str(WORLD), "--mission", str(short_mission(tmp_path))),

@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 from bounded_run import run_cli
-from groundstation.config import (MAX_YAML_BYTES, MAX_YAML_DEPTH, MAX_YAML_NODES, ConfigError, load_config,
-                                  load_yaml_file, quote)
+from groundstation.config import ConfigError, load_config, load_yaml_file, quote
+from groundstation.yamlfile import MAX_YAML_BYTES, MAX_YAML_DEPTH, MAX_YAML_NODES
 from groundstation.mission import load_mission
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -29,7 +29,7 @@ from drivers.crazyflie import close_quietly
 from drivers.crazyflie.connect import init_drivers
 from drivers.sim.crazyflie import SimCrazyflie, SimCrazyflieFailed
 from drivers.sim.crazyflie.crtp import ENOENT, MAX_PAYLOAD
-from helpers import wait_until
+from helpers import BrokenSocket, wait_until
 
 CONNECT_S = 5.0          # generous for a loaded 2-core machine (unhindered: ~25 ms)
 
@@ -235,17 +235,6 @@ def test_a_reply_over_30_bytes_is_never_sent(sim):
 
 
 # ---- a worker thread that dies anyway ---------------------------------------------------------
-class _BrokenSocket:
-    """A socket whose receive fails in a way no datagram can cause (outside the packet guard)."""
-
-    def __init__(self, real):
-        self.real = real
-
-    def recvfrom(self, _n):
-        raise RuntimeError("receive failed")
-
-    def __getattr__(self, name):
-        return getattr(self.real, name)
 
 
 def test_a_dead_worker_is_reported_not_hidden():
@@ -255,7 +244,7 @@ def test_a_dead_worker_is_reported_not_hidden():
     sim.start()
     try:
         with sim._lock:
-            sim.wire.sock = _BrokenSocket(sim.wire.sock)
+            sim.wire.sock = BrokenSocket(sim.wire.sock)
         assert wait_until(lambda: sim.failed is not None, 2.0)
         assert "SimCrazyflieRx thread died (RuntimeError: receive failed)" in sim.failed
         assert reasons == [sim.failed]

@@ -17,7 +17,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from drivers.sim.world import load_world
-from groundstation.config import DEFAULTS_PATH, MAX_YAML_BYTES, ConfigError, load_config, load_yaml_file
+from groundstation.config import DEFAULTS_PATH, ConfigError, load_config, load_yaml_file
+from groundstation.yamlfile import MAX_YAML_BYTES
 from groundstation.mission import load_mission
 
 HANG_S = 10.0                       # per document: catches a hang on a loaded CI box, not slowness

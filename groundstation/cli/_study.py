@@ -246,11 +246,28 @@ def ran_note(outcome) -> str:
     return note + (f", {outcome.cached} on disk already" if outcome.cached else "")
 
 
-def run_study(args) -> int:
+def study_command(args, n: int, default_n: int) -> str:
+    """The command that reproduces this study (for its header line)."""
+    cmd = f"groundstation sim --study {args.study} --out " + shlex.quote(str(args.out))
+    if n != default_n:
+        cmd += f" --study-trials {n}"
+    if args.config:
+        cmd += f" --config {shlex.quote(args.config)}"
+    if args.seed:
+        cmd += f" --seed {args.seed}"
+    return cmd
+
+
+def start_study(args, default_n: int) -> tuple[Path, dict, int]:
+    """(the output folder, created; the base configuration; trials N) of a study's arguments."""
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    base = load_config(args.config)
-    n = DEFAULT_TRIALS if args.study_trials is None else max(1, args.study_trials)
+    n = default_n if args.study_trials is None else max(1, args.study_trials)
+    return out, load_config(args.config), n
+
+
+def run_study(args) -> int:
+    out, base, n = start_study(args, DEFAULT_TRIALS)
     spec, cells = load(n, base, args.seed)
     outcome = run_cells(spec, cells, out, args)
     if outcome is None:
@@ -268,13 +285,7 @@ def run_study(args) -> int:
                   f"passive tracked {_pct(_s(p, 'tracked_fraction'))}, final distance {_ms(_s(p, 'final_goal_distance_m'), unit=' m')}; "
                   f"active tracked {_pct(_s(a, 'tracked_fraction'))}, final distance {_ms(_s(a, 'final_goal_distance_m'), unit=' m')}"])
     sim_total = sum(float(r.summary["sim_time_s"]) for c in cells for r in c.results)
-    cmd = "groundstation sim --study paper --out " + shlex.quote(str(args.out))
-    if n != DEFAULT_TRIALS:
-        cmd += f" --study-trials {n}"
-    if args.config:
-        cmd += f" --config {shlex.quote(args.config)}"
-    if args.seed:
-        cmd += f" --seed {args.seed}"
+    cmd = study_command(args, n, DEFAULT_TRIALS)
     md = ["# Simulation study (paper Sec. V-A) on our worlds", "",
           f"Produced by `{cmd}` ({len(spec.runs)} runs, {sim_total:.0f} s simulated; {ran_note(outcome)}). "
           f"Seeds {args.seed}..; per-experiment folders hold summary.json, trajectory.csv and report.png; "

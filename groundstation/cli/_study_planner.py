@@ -12,13 +12,11 @@ runner: resumable, --jobs processes or a --cluster Dask scheduler).
 from __future__ import annotations
 
 import json
-import shlex
-from pathlib import Path
 
 from groundstation.cli._runs import jsonable
 from groundstation.cli._study import (CONFIGS, Cell, _ms, _pct, _s, blind_distance_m, load, ran_note,
-                                      run_cells)
-from groundstation.config import dump_config, load_config
+                                      run_cells, start_study, study_command)
+from groundstation.config import dump_config
 
 SPEC = CONFIGS / "sweeps" / "planner.yaml"
 
@@ -62,23 +60,14 @@ def table(by_key: dict[str, Cell]) -> str:
 
 
 def run_planner_study(args) -> int:
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    base = load_config(args.config)
-    n = DEFAULT_TRIALS if args.study_trials is None else max(1, args.study_trials)
+    out, base, n = start_study(args, DEFAULT_TRIALS)
     spec, todo = load_study(n, base, args.seed)
     outcome = run_cells(spec, todo, out, args)
     if outcome is None:
         return 1
     by_key = {c.key: c for c in todo}
     sim_total = sum(float(r.summary["sim_time_s"]) for c in todo for r in c.results)
-    cmd = "groundstation sim --study planner --out " + shlex.quote(str(args.out))
-    if n != DEFAULT_TRIALS:
-        cmd += f" --study-trials {n}"
-    if args.config:
-        cmd += f" --config {shlex.quote(args.config)}"
-    if args.seed:
-        cmd += f" --seed {args.seed}"
+    cmd = study_command(args, n, DEFAULT_TRIALS)
     md = ["# The planner above the field: off vs on", "",
           f"Produced by `{cmd}` ({len(spec.runs)} runs, {sim_total:.0f} s simulated; {ran_note(outcome)}). Seeds {args.seed}..{args.seed + n - 1}; per-cell folders hold summary.json, "
           f"trajectory.csv, report.png (and texture_map.npz with the planner on).", "",
