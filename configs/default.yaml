@@ -176,7 +176,7 @@ sim:
 sim_camera:
   rate_hz: 0.0             # ours: capture rate of the simulated camera; 0 = camera.rate_hz (paper: 30 Hz)
   latency_ms: 150.0        # paper: ~150 ms from exposure to the ground station (the true one; the loop assumes camera.latency_ms)
-  latency_jitter_ms: 10.0  # ours: std of the latency, clipped to 3 std (such chains measure 120-180 ms)
+  latency_jitter_ms: 2.0   # ours: std of a frame's delivery time about the chain's latency, clipped to 3 std: a USB capture delivers on its frame clock (UVC transfers, the MJPEG encoder: a few ms), the latency itself is fixed for a set-up (such chains measure 120-180 ms from one to another); 10 ms made deliveries bunch, which no capture card does
   noise_sigma: 3.0         # ours: temporal sensor noise std [grey levels], new every frame
   exposure_ms: 0.0         # ours: motion blur over this exposure before each capture; 0 = off
   outside_gray: 40         # ours: uniform dark grey seen beyond the floor

@@ -16,7 +16,8 @@ centre over the exposure), temporal sensor noise (Gaussian, new every frame), th
 Timing (simulated time, deterministic for a seed). Frames are captured on the grid
 `t_k = start_s + k / rate_hz`; frame k shows the vehicle state at t_k and is delivered at
 `t_k + latency_k`, `latency_k ~ N(latency_s, latency_jitter_s)` clipped to +-3 sigma and >= 0,
-first in first out (a later frame never overtakes an earlier one). `Frame.t_s` is the
+first in first out (a later frame never overtakes an earlier one). The jitter is the capture's
+delivery jitter (a few ms), not the chain's latency, which is fixed for a set-up. `Frame.t_s` is the
 delivery time, as a PC grab thread stamps a frame on arrival (`stamp: delivery`, the default:
 the loop then takes exposure = grab - `camera.latency_ms`, the code path of a real flight);
 `stamp: capture` stamps the capture time t_k itself, an oracle no hardware gives, kept to
@@ -77,7 +78,7 @@ StateAt = Callable[[float], tuple[np.ndarray, np.ndarray]]   # t_s -> (R_world_f
 class SimCameraParams:
     rate_hz: float = 30.0              # paper
     latency_s: float = 0.150           # paper
-    latency_jitter_s: float = 0.010    # ours: std
+    latency_jitter_s: float = 0.002    # ours: std (sim_camera.latency_jitter_ms)
     noise_sigma: float = 3.0           # ours: grey levels
     exposure_s: float = 0.0            # ours: motion blur exposure; 0 = off
     outside_gray: int = 40             # ours
