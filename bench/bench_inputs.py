@@ -36,14 +36,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 MISSION = ROOT / "configs" / "missions" / "paper_plain_strip.yaml"
 WORLD = ROOT / "configs" / "worlds" / "paper_plain_strip.yaml"
+sys.path.insert(0, str(ROOT / "tests"))          # the hostile inputs the tests use, one copy
+from hostile_inputs import bomb, cflib_connects_and_reads_a_param  # noqa: E402
 
-
-def bomb(levels: int = 9) -> str:
-    parts = ['&a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
-    for k in range(1, levels):
-        prev, cur = chr(ord("a") + k - 1), chr(ord("a") + k)
-        parts.append(f"&{cur} [" + ",".join([f"*{prev}"] * 9) + "]")
-    return "[" + ", ".join(parts) + "]"
 
 
 def world(floor: str = "  size_m: [14, 8]\n  resolution: 0.005\n", patch: str | None = None) -> str:
@@ -201,23 +196,6 @@ def packet_cases() -> list[tuple[str, object]]:
     ]
 
 
-def _cflib_connect_and_read(uri: str, timeout_s: float = 20.0) -> bool:
-    from cflib.crazyflie import Crazyflie
-    from drivers.crazyflie.connect import close_quietly
-    cf = Crazyflie(rw_cache=None)
-    fully, updated = threading.Event(), threading.Event()
-    cf.fully_connected.add_callback(lambda _u: fully.set())
-    try:
-        cf.open_link(uri)
-        if not fully.wait(timeout_s):
-            return False
-        cf.param.add_update_callback(group="pm", name="lowVoltage", cb=lambda _n, _v: updated.set())
-        cf.param.request_param_update("pm.lowVoltage")
-        return updated.wait(timeout_s)
-    finally:
-        close_quietly(cf)
-
-
 def _echoed(sock, port: int, timeout_s: float = 20.0) -> bool:
     """A link ping from `sock`, resent every 0.2 s, until the sim echoes it."""
     import socket
@@ -263,7 +241,7 @@ def run_packets(make) -> dict:
         # full of the flood is lost for good (CRTP.md §1). So first wait for the sim to have served
         # the backlog (a ping, resent until it is echoed), then connect.
         drained = _echoed(sock, port)
-        ok = line.startswith("listening") and drained and _cflib_connect_and_read(f"udp://127.0.0.1:{port}")
+        ok = line.startswith("listening") and drained and cflib_connects_and_reads_a_param(f"udp://127.0.0.1:{port}", 20.0)
         seconds = time.monotonic() - t0
         sock.close()
         p.send_signal(signal.SIGTERM)

@@ -141,7 +141,11 @@ def run(mode: str, rrd: str | None, frames: int, rate_hz: float, cfg: dict, seed
         obs.close()
     if proc is not None:
         proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=10)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:       # a viewer that saves slowly: its figures are not ours
+            proc.kill()
+            proc.wait(timeout=10)
     cpu_total = time.process_time() - c0
     after = thread_cpu_s()
     loop_cpu = sum(after.get(t, v) - v for t, v in before.items())

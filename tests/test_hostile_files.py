@@ -13,19 +13,12 @@ from bounded_run import run_cli
 from groundstation.config import ConfigError, load_config, load_yaml_file, quote
 from groundstation.yamlfile import MAX_YAML_BYTES, MAX_YAML_DEPTH, MAX_YAML_NODES
 from groundstation.mission import load_mission
+from hostile_inputs import bomb
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSION = ROOT / "configs" / "missions" / "paper_plain_strip.yaml"
 WORLD = ROOT / "configs" / "worlds" / "paper_plain_strip.yaml"
 
-
-def bomb(levels: int = 9) -> str:
-    """The billion-laughs document as a flow list: 9 levels of 9 aliases each (9^9 strings)."""
-    parts = ['&a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
-    for k in range(1, levels):
-        prev, cur = chr(ord("a") + k - 1), chr(ord("a") + k)
-        parts.append(f"&{cur} [" + ",".join([f"*{prev}"] * 9) + "]")
-    return "[" + ", ".join(parts) + "]"
 
 
 def write(tmp_path: Path, name: str, text: str | bytes) -> Path:

@@ -30,6 +30,7 @@ from drivers.crazyflie.connect import init_drivers
 from drivers.sim.crazyflie import SimCrazyflie, SimCrazyflieFailed
 from drivers.sim.crazyflie.crtp import ENOENT, MAX_PAYLOAD
 from helpers import BrokenSocket, wait_until
+from hostile_inputs import cflib_connects_and_reads_a_param
 
 CONNECT_S = 5.0          # generous for a loaded 2-core machine (unhindered: ~25 ms)
 
@@ -87,23 +88,6 @@ class Peer:
 
     def close(self) -> None:
         self.sock.close()
-
-
-def cflib_connects_and_reads_a_param(uri: str, timeout_s: float = CONNECT_S) -> bool:
-    """A fresh cflib client: open_link to fully connected, then one parameter read round trip."""
-    init_drivers()
-    cf = Crazyflie(rw_cache=None)
-    fully, updated = threading.Event(), threading.Event()
-    cf.fully_connected.add_callback(lambda _u: fully.set())
-    try:
-        cf.open_link(uri)
-        if not fully.wait(timeout_s):
-            return False
-        cf.param.add_update_callback(group="pm", name="lowVoltage", cb=lambda _n, _v: updated.set())
-        cf.param.request_param_update("pm.lowVoltage")
-        return updated.wait(timeout_s) and abs(float(cf.param.get_value("pm.lowVoltage")) - 3.2) < 1e-6
-    finally:
-        close_quietly(cf)
 
 
 @pytest.fixture

@@ -37,7 +37,7 @@ import numpy as np
 
 from drivers.mocap import MocapConfig, MocapError, MocapSource, parse_mocap_uri, wait_for_frames
 from groundstation.interfaces import Pose
-from groundstation.rotations import quat_from_matrix, quat_from_yaw, quat_mul
+from groundstation.rotations import quat_from_yaw, quat_mul
 
 STREAM_MAGIC = b"GSMC"
 STREAM_FMT = "<4sIdB7d"
