@@ -62,8 +62,8 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--keep", help="keep the log folder under this folder")
     ap.add_argument("--no-jitter", action="store_true",
-                    help="sim_camera.latency_jitter_ms 0: deliveries 33 ms apart, as a capture card's are "
-                         "(the jitter of the simulated latency bunches two deliveries into one step)")
+                    help="sim_camera.latency_jitter_ms 0: deliveries exactly 33 ms apart (the default 2 ms "
+                         "jitter is a USB capture's; more bunches two deliveries into one step)")
     args = ap.parse_args()
 
     from drivers.crazyflie.link import CrazyflieLink

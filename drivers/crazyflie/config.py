@@ -13,6 +13,7 @@ from groundstation.config import ConfigError
 
 MAX_DETECTION_S = 0.3              # a lost link is reported within this (issue 9)
 PING_HZ = 10.0                     # cflib's keep-alive pings (link_statistics.py)
+PING_STOP_WAIT_S = 0.2             # ours: how long stopping those pings may wait for their thread (connect.py)
 MIN_PACKETS_IN_SILENCE = 4         # ours: a silence that declares the link lost spans this many packets
 
 

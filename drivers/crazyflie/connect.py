@@ -13,6 +13,9 @@ satisfied at cflib's `connected` (TOCs done, commander usable) instead of `fully
 which also waits for every parameter value: seconds over a radio that the firmware's 2 s
 setpoint watchdog does not give.
 
+`guard_link_statistics` works around a deadlock of cflib 0.1.34 that froze the ground station
+when a send failed in flight (see there).
+
 What it does not do: anything after the connection is made (that is link.py's).
 """
 from __future__ import annotations
@@ -24,7 +27,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from drivers.crazyflie.config import LinkConfig
+from drivers.crazyflie.config import PING_STOP_WAIT_S, LinkConfig
 from drivers.crazyflie.errors import BadUriError, HandshakeStalledError, LinkError, NoAnswerError, NoRadioError
 
 log = logging.getLogger(__name__)
@@ -73,6 +76,29 @@ def close_quietly(cf, driver=None, wait: bool = True) -> None:
         work()
     else:
         threading.Thread(target=work, name="CrazyflieClose", daemon=True).start()
+
+
+def guard_link_statistics(cf, wait_s: float = PING_STOP_WAIT_S) -> None:
+    """Make stopping cflib's latency pings unable to deadlock.
+
+    cflib 0.1.34: a send that fails (a refused UDP port, a dead radio) calls the link-error
+    callbacks from inside `Crazyflie.send_packet`, holding its send lock; `disconnected` stops
+    the link statistics, and `Latency.stop` joins the ping thread, which is blocked on that very
+    lock in its own `send_packet`. The sending thread (our setpoint streamer) and every thread
+    that then closes the link wait forever (a mock flight hung this way with the port refused).
+    Here `stop` asks the ping thread to end and waits at most `wait_s`: once the lock is free
+    the thread sends into no link, sees the stop and ends by itself. (cflib's private names:
+    the pinned 0.1.x.)"""
+    lat = cf.link_statistics.latency
+
+    def stop() -> None:
+        lat._stop_event.set()
+        thread = lat._ping_thread_instance
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(wait_s)
+        lat._ping_thread_instance = None
+
+    lat.stop = stop
 
 
 class ConnectProbe:
@@ -169,6 +195,7 @@ def open_crazyflie(uri: str, config: LinkConfig, toc_cache_dir: str | Path | Non
     t_start = clock()
     for attempt in range(1, attempts + 1):
         cf = Crazyflie(rw_cache=rw_cache)
+        guard_link_statistics(cf)
         probe = ConnectProbe(cf, until_connected)
         t0 = clock()
         cf.open_link(uri)
