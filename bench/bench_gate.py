@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
@@ -40,29 +39,15 @@ from drivers.signal_gate import GateParams, SignalGate  # noqa: E402
 from groundstation.camera_model import CameraModel  # noqa: E402
 from groundstation.config import load_config  # noqa: E402
 
+sys.path.insert(0, str(ROOT / "tests"))          # the gate clips' camera paths the tests use, one copy
+from gate_scenes import SCENES  # noqa: E402
+
 ARTIFACTS = ("snow", "weak", "interference", "sync", "blue", "black", "frozen")
 STRENGTHS = (0.25, 0.5, 1.0)
 FAULT_START = 10                      # clean frames before the fault in each clip
 WORLDS = ROOT / "configs" / "worlds"
 
 
-def rot(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
-                              math.cos(yaw), math.sin(yaw))
-    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return rz @ ry @ rx
-
-
-SCENES = {   # name -> (world, pose at t: (R_world_from_body, position_m))
-    "textured": ("paper_textured.yaml", lambda t: (rot(0.035 * math.sin(6 * t), 0.035 * math.cos(5 * t), 0.0),
-                                                   np.array([1.5 + 0.5 * t, 4.0, 1.0]))),
-    "plain": ("paper_plain_strip.yaml", lambda t: (rot(0.035 * math.sin(6 * t), 0.035 * math.cos(5 * t), 0.0),
-                                                   np.array([5.0 + 0.5 * t, 3.0, 1.0]))),
-    "fast": ("paper_textured.yaml", lambda t: (rot(0.17 * math.sin(9 * t), 0.17 * math.cos(8 * t), math.radians(30) * t),
-                                               np.array([1.5 + 1.0 * t, 4.0 + 0.3 * math.sin(t), 0.5]))),
-}
 
 
 class Renderer:

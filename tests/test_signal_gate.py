@@ -13,8 +13,6 @@ import cv2
 import numpy as np
 import pytest
 
-import math
-
 from drivers.camera import CaptureSettings, open_camera
 from drivers.signal_gate import GatedCamera, GateEvent, GateParams, SignalGate
 from drivers.sim.camera import SimCamera, SimCameraParams
@@ -24,6 +22,7 @@ from groundstation.camera_model import CameraModel
 from groundstation.config import ConfigError, load_config
 from groundstation.interfaces import Frame
 from groundstation.vision import FeatureTracker
+from gate_scenes import SCENES
 
 W, H = 720, 480
 
@@ -182,20 +181,6 @@ def test_bad_threshold_is_a_config_error_naming_the_key(tmp_path):
 WORLDS = Path(__file__).resolve().parent.parent / "configs" / "worlds"
 
 
-def rot(roll, pitch, yaw):
-    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
-    return (np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]]) @ np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-            @ np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]]))
-
-
-SCENES = {   # world, pose at t; "fast": 1 m/s at 0.5 m, +-10 deg of roll and pitch, 30 deg/s of yaw
-    "textured": ("paper_textured.yaml", lambda t: (rot(0.035 * math.sin(6 * t), 0.035 * math.cos(5 * t), 0.0),
-                                                   np.array([1.5 + 0.5 * t, 4.0, 1.0]))),
-    "plain": ("paper_plain_strip.yaml", lambda t: (rot(0.035 * math.sin(6 * t), 0.035 * math.cos(5 * t), 0.0),
-                                                   np.array([5.0 + 0.5 * t, 3.0, 1.0]))),
-    "fast": ("paper_textured.yaml", lambda t: (rot(0.17 * math.sin(9 * t), 0.17 * math.cos(8 * t), math.radians(30) * t),
-                                               np.array([1.5 + 1.0 * t, 4.0 + 0.3 * math.sin(t), 0.5]))),
-}
 _worlds = {}
 
 
