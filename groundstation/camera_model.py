@@ -18,6 +18,7 @@ by drivers/camera_info.py.
 from __future__ import annotations
 
 import math
+from functools import cached_property
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -36,6 +37,12 @@ class CameraModel:
     dist: np.ndarray = field(default_factory=lambda: np.zeros(0))   # distortion coefficients
     distortion_model: str = "none"
     R_cam_from_body: np.ndarray = field(default_factory=lambda: DEFAULT_R_CAM_FROM_BODY.copy())
+
+    @cached_property
+    def body_from_pixel(self) -> np.ndarray:
+        """(3, 3): undistorted pixel (u, v, 1) -> ray in {B} (not unit), R_cam_from_body^T K^-1;
+        computed once per camera (the odometry projects every frame's inliers with it)."""
+        return self.R_cam_from_body.T @ np.linalg.inv(self.K)
 
     # ---- construction -----------------------------------------------------------------
     @staticmethod

@@ -58,11 +58,19 @@ class FrameClock:
         if len(self._pts) < self.min_fit:
             self._fit = None
             return
-        s = np.array([p[0] for p in self._pts], np.float64)
-        g = np.array([p[1] for p in self._pts], np.float64)
+        n = len(self._pts)
+        s = np.fromiter((p[0] for p in self._pts), np.float64, n)
+        g = np.fromiter((p[1] for p in self._pts), np.float64, n)
         s0 = int(s[-1])                                # centred on the newest: well conditioned
-        b, a = np.polyfit(s - s0, g, 1)
-        self._fit = (float(a), float(b), s0) if b > 0 else None
+        ds = s - s0
+        ds_c, g_c = ds - ds.mean(), g - g.mean()       # the least-squares line, two-pass (what
+        sxx = float(ds_c @ ds_c)                       # np.polyfit gives, without its SVD)
+        if sxx <= 0.0:
+            self._fit = None
+            return
+        b = float(ds_c @ g_c) / sxx
+        a = float(g.mean()) - b * float(ds.mean())
+        self._fit = (a, b, s0) if b > 0 else None
 
     def exposure(self, grab_s: float, seq: int) -> float:
         """The exposure time [s] of the frame grabbed at `grab_s` with number `seq`."""

@@ -168,7 +168,8 @@ class ClosedLoop:
         return self.odometry.predict(t_s), att.yaw_rad, (z if math.isfinite(z) else None), t_s - att.t_s
 
     def _odometry_update(self, t_exp: float, fe):
-        """The odometry on the frame exposed at `t_exp` (module docstring, step 2)."""
+        """The odometry on the frame exposed at `t_exp` (module docstring, step 2): (its result,
+        the attitude and height at `t_exp` it used)."""
         odo = self.odometry
         last = odo.last
         t_prev = last.t_s if last is not None else None
@@ -188,7 +189,7 @@ class ClosedLoop:
         attitudes = None
         if t_prev is not None:
             attitudes = [(p.t_s, p.R_world_from_body) for p in buf.between(t_prev, t_exp)]
-        return odo.update(t_exp, fe.inliers_px, fe.prev_inliers_px, R, h, attitudes)
+        return odo.update(t_exp, fe.inliers_px, fe.prev_inliers_px, R, h, attitudes), R, h
 
     def _maybe_init_odometry(self, t_s: float) -> None:
         if self.odometry.initialised:
@@ -246,9 +247,8 @@ class ClosedLoop:
             self._last_frame_arrival = t_s
             fe = self.tracker.process(frame.image, frame.t_s, masked_rows=frame.masked_rows)
             t_exp = self.frame_clock.exposure(frame.t_s, frame.seq)
-            odo = self._odometry_update(t_exp, fe)
+            odo, R, h = self._odometry_update(t_exp, fe)
             if self._planner_params is not None:
-                R, h = self._attitude_at(t_exp)
                 map_ms = self._learn_floor(t_exp, fe, R, h, odo)
         xy, yaw, alt, age = self._estimate(t_s)
 

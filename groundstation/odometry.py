@@ -98,8 +98,8 @@ def floor_points(points_px: np.ndarray, camera: CameraModel, R_world_from_body: 
     """Undistorted pixels (N, 2) -> (floor points relative to the camera (N, 2) {W} [m],
     valid mask (N,)): rays that do not point down toward the floor are invalid."""
     p = np.asarray(points_px, np.float64).reshape(-1, 2)
-    rays_cam = np.linalg.solve(camera.K, np.column_stack([p, np.ones(len(p))]).T)     # (3, N)
-    rays_w = np.asarray(R_world_from_body) @ camera.R_cam_from_body.T @ rays_cam
+    M = np.asarray(R_world_from_body) @ camera.body_from_pixel                         # pixel -> {W} ray
+    rays_w = M[:, :2] @ p.T + M[:, 2:]                                                  # (3, N)
     down = -rays_w[2]
     valid = down > 1e-3
     scale = np.where(valid, height_m / np.where(valid, down, 1.0), 0.0)
@@ -117,12 +117,19 @@ def project_floor(rel_xy_m: np.ndarray, camera: CameraModel, R_world_from_body: 
     return uv[:2].T
 
 
+def _distance_px(a_px: np.ndarray, b_px: np.ndarray) -> np.ndarray:
+    """Row-wise distance (N,) between two (N, 2) point sets."""
+    d = a_px - b_px
+    return np.hypot(d[:, 0], d[:, 1])
+
+
 def estimate_translation(prev_px, cur_px, camera: CameraModel, R_prev: np.ndarray, R_cur: np.ndarray,
                          h_prev_m: float, h_cur_m: float, max_residual_px: float):
     """Camera translation (2,) {W} [m] from frame k-1 to k, with the agreeing mask and the
     reprojection residuals (N,) [px] of each inlier under that translation."""
     P0, ok0 = floor_points(prev_px, camera, R_prev, h_prev_m)
-    P1, ok1 = floor_points(cur_px, camera, R_cur, h_cur_m)
+    cur = np.asarray(cur_px, np.float64).reshape(-1, 2)
+    P1, ok1 = floor_points(cur, camera, R_cur, h_cur_m)
     ok = ok0 & ok1
     n = len(ok)
     if not ok.any():
@@ -130,13 +137,13 @@ def estimate_translation(prev_px, cur_px, camera: CameraModel, R_prev: np.ndarra
     d = P0 - P1                                       # c_k - c_{k-1} per inlier
     delta = np.median(d[ok], axis=0)
     for _ in range(2):                                # refine on the agreeing inliers
-        res = np.linalg.norm(project_floor(P0 - delta, camera, R_cur, h_cur_m) - np.asarray(cur_px).reshape(-1, 2), axis=1)
+        res = _distance_px(project_floor(P0 - delta, camera, R_cur, h_cur_m), cur)
         res = np.where(ok & np.isfinite(res), res, np.inf)
         agree = res <= max_residual_px
         if not agree.any():
             break
         delta = d[agree].mean(axis=0)
-    res = np.linalg.norm(project_floor(P0 - delta, camera, R_cur, h_cur_m) - np.asarray(cur_px).reshape(-1, 2), axis=1)
+    res = _distance_px(project_floor(P0 - delta, camera, R_cur, h_cur_m), cur)
     res = np.where(ok & np.isfinite(res), res, np.inf)
     return delta, res <= max_residual_px, res
 

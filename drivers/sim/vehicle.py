@@ -133,7 +133,7 @@ class SimVehicle:
         self.state = VehicleState(position_m=np.array([x_m, y_m, z_m], float),
                                   yaw_rad=math.radians(yaw_deg))
         self._rng = np.random.default_rng(seed)
-        self._dist = np.zeros(2)
+        self._dist = (0.0, 0.0)
         self._cmd_v_body = np.zeros(2)
         self._cmd_z_m = z_m
         self._cmd_yaw_rate = 0.0
@@ -173,67 +173,83 @@ class SimVehicle:
     def _attitude(self, dt_s: float, roll_cmd: float, pitch_cmd: float) -> None:
         m = self._att_matrices.get(dt_s)
         if m is None:
-            m = self._att_matrices[dt_s] = attitude_step_matrices(self.params, dt_s)
-        Ad, Bd = m
+            Ad, Bd = attitude_step_matrices(self.params, dt_s)
+            m = self._att_matrices[dt_s] = (*map(float, Ad.ravel()), *map(float, Bd))
+        a00, a01, a10, a11, b0, b1 = m
         st = self.state
-        st.roll_rad, st.roll_rate_rps = Ad @ (st.roll_rad, st.roll_rate_rps) + Bd * roll_cmd
-        st.pitch_rad, st.pitch_rate_rps = Ad @ (st.pitch_rad, st.pitch_rate_rps) + Bd * pitch_cmd
+        r, rr, q, qr = st.roll_rad, st.roll_rate_rps, st.pitch_rad, st.pitch_rate_rps
+        st.roll_rad, st.roll_rate_rps = a00 * r + a01 * rr + b0 * roll_cmd, a10 * r + a11 * rr + b1 * roll_cmd
+        st.pitch_rad, st.pitch_rate_rps = a00 * q + a01 * qr + b0 * pitch_cmd, a10 * q + a11 * qr + b1 * pitch_cmd
 
-    def _tilt_acceleration_xy(self) -> np.ndarray:
+    def _tilt_acceleration_xy(self) -> tuple[float, float]:
         """Horizontal acceleration {W} [m/s^2] of the actual tilt, thrust balancing gravity."""
         st = self.state
         a_fwd = G_MPS2 * math.tan(st.pitch_rad)
         a_left = -G_MPS2 * math.tan(st.roll_rad) / math.cos(st.pitch_rad)
         c, s = math.cos(st.yaw_rad), math.sin(st.yaw_rad)
-        return np.array([c * a_fwd - s * a_left, s * a_fwd + c * a_left])
+        return c * a_fwd - s * a_left, s * a_fwd + c * a_left
 
     def step(self, dt_s: float) -> VehicleState:
+        # Scalar arithmetic on purpose: this runs ~200 times a simulated second, and numpy's
+        # per-call overhead on 2- and 3-vectors cost more than the physics.
         p, st = self.params, self.state
-        a = np.zeros(3)
         # Disturbance: first-order Gauss-Markov, same draws whatever the mode (determinism).
         k = math.exp(-dt_s / p.disturbance_tau_s)
-        self._dist = k * self._dist + math.sqrt(1 - k * k) * p.disturbance_mps2 * self._rng.standard_normal(2)
-        airborne = st.position_m[2] > 0.005
+        d0, d1 = self._rng.standard_normal(2).tolist()
+        c_dist = math.sqrt(1 - k * k) * p.disturbance_mps2
+        dist0, dist1 = k * self._dist[0] + c_dist * d0, k * self._dist[1] + c_dist * d1
+        self._dist = (dist0, dist1)
+        px, py, pz = st.position_m.tolist()
+        vx, vy, vz = st.velocity_mps.tolist()
+        airborne = pz > 0.005
+        ax = ay = az = 0.0
         if st.mode in ("hover", "level"):
             if st.mode == "hover":
                 yaw_c = st.yaw_rad + self._control_yaw_error       # the controller's axes
                 c, s = math.cos(yaw_c), math.sin(yaw_c)
-                v_cmd = np.array([c * self._cmd_v_body[0] - s * self._cmd_v_body[1],
-                                  s * self._cmd_v_body[0] + c * self._cmd_v_body[1]])
-                speed = float(np.linalg.norm(v_cmd))
+                vb0, vb1 = float(self._cmd_v_body[0]), float(self._cmd_v_body[1])
+                cx, cy = c * vb0 - s * vb1, s * vb0 + c * vb1
+                speed = math.sqrt(cx * cx + cy * cy)
                 if speed > p.max_speed_mps:
-                    v_cmd *= p.max_speed_mps / speed
-                a_des = (v_cmd - st.velocity_mps[:2]) / p.tau_xy_s
-                n = float(np.linalg.norm(a_des))
+                    f = p.max_speed_mps / speed
+                    cx, cy = cx * f, cy * f
+                adx, ady = (cx - vx) / p.tau_xy_s, (cy - vy) / p.tau_xy_s
+                n = math.sqrt(adx * adx + ady * ady)
                 if n > p.max_accel_mps2:
-                    a_des *= p.max_accel_mps2 / n
-                roll_cmd, pitch_cmd = self._tilt_command(a_des, yaw_c)
-                drag = np.zeros(2)
+                    f = p.max_accel_mps2 / n
+                    adx, ady = adx * f, ady * f
+                roll_cmd, pitch_cmd = self._tilt_command((adx, ady), yaw_c)
+                drag_x = drag_y = 0.0
             else:
                 roll_cmd = pitch_cmd = 0.0
-                drag = -p.drag_per_s * st.velocity_mps[:2]
+                drag_x, drag_y = -p.drag_per_s * vx, -p.drag_per_s * vy
             if airborne:
                 self._attitude(dt_s, roll_cmd, pitch_cmd)
-                a[:2] = self._tilt_acceleration_xy() + drag + self._dist
+                tx, ty = self._tilt_acceleration_xy()
+                ax, ay = tx + drag_x + dist0, ty + drag_y + dist1
             else:                               # on the floor: level, held by the ground
                 self._level()
-            vz_cmd = np.clip((self._cmd_z_m - st.position_m[2]) / p.tau_z_s, -p.max_climb_mps, p.max_climb_mps)
-            a[2] = (vz_cmd - st.velocity_mps[2]) / 0.1
+            vz_cmd = min(max((self._cmd_z_m - pz) / p.tau_z_s, -p.max_climb_mps), p.max_climb_mps)
+            az = (vz_cmd - vz) / 0.1
             if st.mode == "hover":
                 st.yaw_rad = _wrap(st.yaw_rad + self._cmd_yaw_rate * dt_s)
         else:  # off: free fall (no thrust, no attitude control), stopped by the floor
-            a[:2] = -p.drag_per_s * st.velocity_mps[:2]
-            a[2] = -G_MPS2 if airborne else 0.0
-        st.velocity_mps = st.velocity_mps + a * dt_s
-        st.position_m = st.position_m + st.velocity_mps * dt_s
+            ax, ay = -p.drag_per_s * vx, -p.drag_per_s * vy
+            az = -G_MPS2 if airborne else 0.0
+        vx, vy, vz = vx + ax * dt_s, vy + ay * dt_s, vz + az * dt_s
+        px, py, pz = px + vx * dt_s, py + vy * dt_s, pz + vz * dt_s
         if airborne:                          # a gust carries it: the velocity loop acts relative to the air
-            st.position_m[:2] += self.gust_mps * dt_s
-        if st.position_m[2] <= 0.0:           # the floor
-            st.position_m[2] = 0.0
-            st.velocity_mps[:] = 0.0 if st.mode == "off" else np.array([0.0, 0.0, max(0.0, st.velocity_mps[2])])
+            gx, gy = (float(g) for g in self.gust_mps)
+            px, py = px + gx * dt_s, py + gy * dt_s
+        if pz <= 0.0:                         # the floor
+            pz = 0.0
+            vx = vy = 0.0
+            vz = 0.0 if st.mode == "off" else max(0.0, vz)
             if st.mode == "off":
                 self._level()
-        st.accel_mps2 = a if airborne else np.zeros(3)
+        st.velocity_mps = np.array([vx, vy, vz])
+        st.position_m = np.array([px, py, pz])
+        st.accel_mps2 = np.array([ax, ay, az]) if airborne else np.zeros(3)
         st.t_s += dt_s
         return st
 
