@@ -17,14 +17,26 @@ it; groundstation/corners.py chooses the corners of every cell from one response
 | inliers p_i (RANSAC)         | `FrontendResult.inliers_px`      | (N, 2) px, undistorted, frame k |
 | the same in frame k-1        | `FrontendResult.prev_inliers_px` | (N, 2) px, undistorted          |
 | N_f                          | `FrontendResult.n_inliers`       | count                          |
-| stage times                  | `FrontendResult.times_ms`        | ms: track, undistort, ransac, detect, total |
+| stage times                  | `FrontendResult.times_ms`        | ms: track, undistort, ransac, detect, total (detect_wait) |
+
+Overlap (`overlap: true`): detecting frame k's corners needs only frame k, tracking k-1 -> k
+needs only frame k-1's corners and frame k, so `process` hands the detection to one persistent
+worker thread and tracks (LK, undistortion, RANSAC) on the calling thread at the same time;
+both OpenCV calls release the GIL, so on two cores the frame costs about the longer of the two
+in wall time (the CPU time is the same work, plus a thread hand-off). The detections run one at
+a time in frame order, so the corners, tracks and inliers are those of `overlap: false`.
+`close()` stops the worker (it also stops when the tracker is garbage collected); every wait on
+it is bounded (`WORKER_TIMEOUT_S`).
 
 This module and groundstation/corners.py are the ones in groundstation/ that use OpenCV's
 image functions.
 """
 from __future__ import annotations
 
+import queue
+import threading
 import time
+import weakref
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -35,6 +47,7 @@ from groundstation.camera_model import CameraModel
 from groundstation.corners import CornerDetector
 
 MIN_POINTS = {"fundamental": 8, "homography": 4}   # RANSAC models' minimum correspondences
+WORKER_TIMEOUT_S = 10.0    # ours: a detection takes milliseconds; this long means the worker is stuck
 
 
 @dataclass(frozen=True)
@@ -53,6 +66,7 @@ class FrontendParams:
     ransac_model: str = "fundamental"  # paper
     ransac_threshold_px: float = 1.0
     ransac_confidence: float = 0.99
+    overlap: bool = True               # detect on a worker thread while tracking (same results)
 
     @staticmethod
     def from_config(cfg: dict) -> "FrontendParams":
@@ -67,7 +81,7 @@ class FrontendResult:
     outliers_px: np.ndarray         # (M, 2) tracked but rejected by RANSAC, undistorted
     n_detected: int                 # corners detected in this frame (tracked into the next one)
     n_tracked: int                  # tracks from the previous frame that LK kept
-    times_ms: dict = field(default_factory=dict)   # track, undistort, ransac, detect, total
+    times_ms: dict = field(default_factory=dict)   # track, undistort, ransac, detect, total; detect_wait (overlap)
 
     @property
     def n_inliers(self) -> int:
@@ -78,8 +92,71 @@ def _empty() -> np.ndarray:
     return np.zeros((0, 2))
 
 
+class _Job:
+    """One call handed to the worker: `fn(*args)`, its result or exception, and when it is done."""
+    __slots__ = ("call", "result", "error", "done")
+
+    def __init__(self, fn: Callable, args: tuple):
+        self.call: tuple | None = (fn, args)
+        self.result = None
+        self.error: BaseException | None = None
+        self.done = threading.Event()
+
+    def wait(self, timeout_s: float):
+        if not self.done.wait(timeout_s):
+            raise TimeoutError(f"front end: the detection worker gave no result within {timeout_s:g} s")
+        if self.error is not None:
+            raise self.error
+        return self.result
+
+
+def _serve(jobs: "queue.SimpleQueue[_Job | None]") -> None:
+    """The worker thread: run the jobs in order until None. It holds no reference to the tracker
+    between jobs, so a tracker nobody closed is still garbage collected (and then stops it)."""
+    while True:
+        try:
+            job = jobs.get(timeout=1.0)
+        except queue.Empty:
+            continue
+        if job is None:
+            return
+        fn, args = job.call
+        job.call = None
+        try:
+            job.result = fn(*args)
+        except BaseException as exc:        # handed to the waiting caller, raised there
+            job.error = exc
+        del fn, args
+        job.done.set()
+        del job
+
+
+class _Worker:
+    """One persistent daemon thread running jobs one at a time, in submission order."""
+
+    def __init__(self, name: str):
+        self._jobs: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=_serve, args=(self._jobs,), name=name, daemon=True)
+        self._thread.start()
+
+    def submit(self, fn: Callable, *args) -> _Job:
+        job = _Job(fn, args)
+        self._jobs.put(job)
+        return job
+
+    def stop(self, timeout_s: float = WORKER_TIMEOUT_S) -> None:
+        self._jobs.put(None)
+        if self._thread is not threading.current_thread():
+            self._thread.join(timeout_s)
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+
 class FeatureTracker:
-    """Feed one frame at a time with `process`; `reset()` forgets the previous frame."""
+    """Feed one frame at a time with `process`; `reset()` forgets the previous frame; `close()`
+    stops the detection worker (`overlap`; started at the first frame that uses it)."""
 
     def __init__(self, params: FrontendParams, camera: CameraModel):
         if params.ransac_model not in MIN_POINTS:
@@ -92,6 +169,28 @@ class FeatureTracker:
                                        params.grid_rows, params.grid_cols)
         self._prev_gray: np.ndarray | None = None
         self._prev_pts = np.zeros((0, 1, 2), np.float32)
+        self._worker: _Worker | None = None
+        self._finalizer: weakref.finalize | None = None
+
+    def _start_worker(self) -> _Worker:
+        self._worker = _Worker("frontend-detect")
+        self._finalizer = weakref.finalize(self, self._worker.stop, 0.0)
+        return self._worker
+
+    def close(self) -> None:
+        """Stop the detection worker, if any (idempotent; `process` starts a new one if called again)."""
+        worker, self._worker = self._worker, None
+        if self._finalizer is not None:
+            self._finalizer.detach()
+            self._finalizer = None
+        if worker is not None:
+            worker.stop()
+
+    def __enter__(self) -> "FeatureTracker":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     @staticmethod
     def from_config(cfg: dict, camera: CameraModel) -> "FeatureTracker":
@@ -113,43 +212,68 @@ class FeatureTracker:
         `masked_rows` (optional (H,) bool, the signal gate's): rows hit by interference; no
         corner is detected there and tracks that land there are dropped. `detected`: a callable
         giving `detect(gray, masked_rows)` of this frame computed elsewhere (the batch simulator
-        runs the detection on another thread while this one tracks): the same result."""
+        runs the detection on another thread while this one tracks): the same result. Without
+        it and with `overlap`, the detection runs on this tracker's worker while it tracks.
+        `times_ms["detect"]` is the detection's own time wherever it ran; `total` is the wall
+        time of the call; with the overlap, `detect_wait` is how long this thread then waited
+        for the detection (`total` is then less than the sum of the stages)."""
         p = self.params
         clock = time.perf_counter
         t_start = clock()
         if gray.ndim == 3:
             gray = cv2.cvtColor(gray, cv2.COLOR_BGR2GRAY)
         ms = {"track": 0.0, "undistort": 0.0, "ransac": 0.0}
-        inl0 = inl1 = out1 = _empty()
-        n_tracked = 0
-        if self._prev_gray is not None and len(self._prev_pts) and self._prev_gray.shape == gray.shape:
-            t0 = clock()
-            nxt, status, err = cv2.calcOpticalFlowPyrLK(
-                self._prev_gray, gray, self._prev_pts, None, winSize=(p.lk_window_px, p.lk_window_px),
-                maxLevel=p.lk_levels, criteria=self._lk_criteria)
-            ms["track"] = (clock() - t0) * 1e3
-            h, w = gray.shape
-            n = nxt.reshape(-1, 2)
-            ok = ((status.ravel() == 1) & (err.ravel() <= p.lk_max_error)
-                  & (n[:, 0] >= 0) & (n[:, 0] <= w - 1) & (n[:, 1] >= 0) & (n[:, 1] <= h - 1))
-            if masked_rows is not None:
-                ok[ok] = ~masked_rows[np.rint(n[ok, 1]).astype(int)]
-            n_tracked = int(ok.sum())
-            if n_tracked:
+        job = None
+        if detected is None and p.overlap:
+            job = (self._worker or self._start_worker()).submit(self._timed_detect, gray, masked_rows)
+        try:
+            inl0, inl1, out1, n_tracked = self._track(gray, masked_rows, ms)
+        finally:
+            if job is not None:             # never leave the worker detecting behind our back
                 t0 = clock()
-                u0 = self.camera.undistort_points(self._prev_pts.reshape(-1, 2)[ok])
-                u1 = self.camera.undistort_points(n[ok])
-                t1 = clock()
-                m = classify_inliers(u0, u1, p.ransac_model, p.ransac_threshold_px, p.ransac_confidence)
-                ms["undistort"], ms["ransac"] = (t1 - t0) * 1e3, (clock() - t1) * 1e3
-                inl0, inl1, out1 = u0[m], u1[m], u1[~m]
-        t0 = clock()
-        self._prev_pts = self.detect(gray, masked_rows) if detected is None else detected()
+                pts, ms["detect"] = job.wait(WORKER_TIMEOUT_S)
+                ms["detect_wait"] = (clock() - t0) * 1e3
+        if job is None:
+            pts, ms["detect"] = self._timed_detect(gray, masked_rows, detected)
+        self._prev_pts = pts
         self._prev_gray = gray
-        t_end = clock()
-        ms["detect"] = (t_end - t0) * 1e3
-        ms["total"] = (t_end - t_start) * 1e3
-        return FrontendResult(t_s, inl1, inl0, out1, int(len(self._prev_pts)), n_tracked, ms)
+        ms["total"] = (clock() - t_start) * 1e3
+        return FrontendResult(t_s, inl1, inl0, out1, int(len(pts)), n_tracked, ms)
+
+    def _timed_detect(self, gray: np.ndarray, masked_rows: np.ndarray | None,
+                      detected: Callable[[], np.ndarray] | None = None) -> tuple[np.ndarray, float]:
+        t0 = time.perf_counter()
+        pts = self.detect(gray, masked_rows) if detected is None else detected()
+        return pts, (time.perf_counter() - t0) * 1e3
+
+    def _track(self, gray: np.ndarray, masked_rows: np.ndarray | None, ms: dict):
+        """LK from the previous frame's corners into `gray`, undistortion, RANSAC: (inliers in the
+        previous frame, in this one, outliers in this one, tracks kept); stage times into `ms`."""
+        p = self.params
+        clock = time.perf_counter
+        if self._prev_gray is None or not len(self._prev_pts) or self._prev_gray.shape != gray.shape:
+            return _empty(), _empty(), _empty(), 0
+        t0 = clock()
+        nxt, status, err = cv2.calcOpticalFlowPyrLK(
+            self._prev_gray, gray, self._prev_pts, None, winSize=(p.lk_window_px, p.lk_window_px),
+            maxLevel=p.lk_levels, criteria=self._lk_criteria)
+        ms["track"] = (clock() - t0) * 1e3
+        h, w = gray.shape
+        n = nxt.reshape(-1, 2)
+        ok = ((status.ravel() == 1) & (err.ravel() <= p.lk_max_error)
+              & (n[:, 0] >= 0) & (n[:, 0] <= w - 1) & (n[:, 1] >= 0) & (n[:, 1] <= h - 1))
+        if masked_rows is not None:
+            ok[ok] = ~masked_rows[np.rint(n[ok, 1]).astype(int)]
+        n_tracked = int(ok.sum())
+        if not n_tracked:
+            return _empty(), _empty(), _empty(), 0
+        t0 = clock()
+        u0 = self.camera.undistort_points(self._prev_pts.reshape(-1, 2)[ok])
+        u1 = self.camera.undistort_points(n[ok])
+        t1 = clock()
+        m = classify_inliers(u0, u1, p.ransac_model, p.ransac_threshold_px, p.ransac_confidence)
+        ms["undistort"], ms["ransac"] = (t1 - t0) * 1e3, (clock() - t1) * 1e3
+        return u0[m], u1[m], u1[~m], n_tracked
 
 
 def classify_inliers(p0_px: np.ndarray, p1_px: np.ndarray, model: str, threshold_px: float,

@@ -15,7 +15,7 @@ from drivers.synthetic import synthetic_sequence
 from groundstation.cli.bench import MAX_FRAMES, Reservoir, run_bench
 from groundstation.config import load_config
 
-STAGES_FE = {"detect", "track", "ransac", "undistort", "other", "total", "cpu"}
+STAGES_FE = {"detect", "track", "ransac", "undistort", "detect_wait", "other", "total", "cpu"}
 STAGES_BARE = {"detect", "track", "ransac", "other", "total", "cpu"}
 
 
@@ -37,8 +37,18 @@ def test_bench_json_on_the_synthetic_sequence():
     for split in (out["frontend_stages_ms"], out["bare_stages_ms"]):
         for s in ("detect", "track", "total"):
             assert split[s]["median"] > 0
-        assert split["total"]["mean"] >= split["detect"]["mean"] + split["track"]["mean"] - 1e-3
         assert split["cpu"]["mean"] > 0
+    fe_split, bare_split = out["frontend_stages_ms"], out["bare_stages_ms"]
+    assert bare_split["total"]["mean"] >= bare_split["detect"]["mean"] + bare_split["track"]["mean"] - 1e-3
+    # The front end's overlap (the default): the detection runs while it tracks, so its total
+    # is the tracking thread's stages plus its wait for the detection, and at least the detection.
+    assert out["overlap"] is True and fe_split["detect_wait"]["mean"] > 0
+    assert fe_split["total"]["mean"] >= fe_split["track"]["mean"] + fe_split["detect_wait"]["mean"] - 1e-3
+    assert fe_split["total"]["mean"] >= fe_split["detect"]["mean"] - 1e-3
+    # ... and the same front end without it, interleaved, gave the very inliers of every frame.
+    assert out["sequential_frames_differing"] == 0
+    assert out["sequential_frontend_ms"]["total"]["median"] > 0 and out["sequential_vs_bare"] > 0
+    assert out["cv_threads"] == cv2.getNumThreads()      # OpenCV's own pool, as in this process
     fe, bare = out["frontend_stages_ms"]["total"]["median"], out["bare_stages_ms"]["total"]["median"]
     assert out["frontend_vs_bare"] == pytest.approx(fe / bare, rel=0.01)
     fe, bare = out["frontend_stages_ms"]["cpu"]["mean"], out["bare_stages_ms"]["cpu"]["mean"]
@@ -76,11 +86,12 @@ def test_bench_human_output_gives_each_stage_and_the_ratio_to_the_bare_calls():
     assert head.startswith("groundstation bench: 20 frames 720x480 (built-in synthetic sequence)")
     assert int(re.search(r"median inliers (\d+)", head).group(1)) >= 80
     rows = {}
-    for label in ("detect", "track (LK)", "RANSAC", "undistort", "other", "total", "CPU time, all threads"):
+    for label in ("detect", "track (LK)", "RANSAC", "undistort", "waiting for the detection", "other", "total",
+                  "CPU time, all threads"):
         line = next(l for l in lines if l.startswith(label + " "))
         rows[label] = _figures(line, label)
     for label, v in rows.items():
-        if label == "undistort":                          # the front end's own stage: no bare figure
+        if label in ("undistort", "waiting for the detection"):     # the front end's own: no bare figure
             assert len(v) == 2 and 0 < v[0] <= v[1], (label, v)
             continue
         fe_med, fe_p99, bare_med, bare_p99, ratio = v
@@ -105,6 +116,29 @@ def test_bench_human_output_gives_each_stage_and_the_ratio_to_the_bare_calls():
     assert step[0] >= fe_total - 0.001 and step[0] >= nav[0] - 0.001    # each step = front end + navigator
     fps = float(re.search(r"front end \+ navigator throughput: ([\d.]+) frames/s", r.stdout).group(1))
     assert 0.2 <= fps * step[0] / 1000.0 <= 1.5, (fps, step)
+
+
+def test_bench_overlap_off_and_one_opencv_thread():
+    r = gs("bench", "--frames", "8", "--overlap", "off", "--cv-threads", "1", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["overlap"] is False and out["cv_threads"] == 1
+    assert out["sequential_frontend_ms"] is None and out["frontend_stages_ms"]["detect_wait"]["mean"] == 0
+    fe = out["frontend_stages_ms"]
+    assert fe["total"]["mean"] >= fe["detect"]["mean"] + fe["track"]["mean"] - 1e-3
+    r = gs("bench", "--frames", "4", "--cv-threads", "1")
+    assert r.returncode == 0, r.stderr
+    assert "OpenCV threads 1 for both pipelines; front end overlap on" in r.stdout
+    assert "the same front end without the overlap, interleaved" in r.stdout
+
+
+@pytest.mark.parametrize("args", [["--cv-threads", "0"], ["--cv-threads", "two"], ["--cv-threads", "65"],
+                                  ["--overlap", "maybe"]])
+def test_bad_bench_options_are_one_line_exit_2(args):
+    r = gs("bench", "--frames", "4", *args, timeout=60)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert args[0] in lines[-1] and "Traceback" not in r.stderr
 
 
 def test_missing_and_unreadable_video_exit_2(tmp_path):

@@ -6,10 +6,20 @@ is not timed) goes through FeatureTracker.process and Navigator.step with a fixe
 velocity, and through the paper's pipeline written as bare OpenCV calls in a plain loop (the
 `max_features` strongest Shi-Tomasi corners of the whole frame with one goodFeaturesToTrack,
 pyramidal LK, RANSAC with the configured model: no grid, no floor, no undistortion, no
-bookkeeping). Both run on the same frame one after the other, first one then the other in turn,
-so both see the same machine load and caches; the ratio of their medians is the figure. The CPU
-time of each (all threads of the process, OpenCV's included) is given beside the wall-clock
-time: on a shared machine it is the steadier of the two.
+bookkeeping). Both run on the same frame one after the other, in turn first, so both see the
+same machine load and caches; the ratio of their medians is the figure. The CPU time of each
+(all threads of the process, OpenCV's included) is given beside the wall-clock time: on a
+shared machine it is the steadier of the two, and it is what the overlap does not save.
+
+Both pipelines run with the same OpenCV thread setting (`--cv-threads`, default OpenCV's own
+pool, printed in the header): the bare calls get OpenCV's pool exactly when the front end does
+(LK is the call that uses it). With `frontend.overlap` (`--overlap on|off` overrides it) the
+front end detects on its worker thread while it tracks: its `detect` row is the detection's
+own time on the worker, `detect_wait` how long the tracking thread then waited for it, and
+`total` the wall time of the call (less than the sum of the rows); `other` is the calling
+thread's bookkeeping. With the overlap on, the same front end without it runs interleaved as a
+third pipeline (A/B in one run): its total and CPU time, and whether it gave the very inliers
+of every frame, are printed below the table.
 
 Before measuring, the C allocator is told to keep freed memory for reuse (`keep_freed_memory`):
 OpenCV allocates megabytes of temporaries per call, and whether glibc hands them back to the
@@ -25,6 +35,7 @@ uniform sample beyond, from which the median and p99 are read).
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import json
 import os
 import random
@@ -32,6 +43,8 @@ import sys
 import time
 
 import numpy as np
+
+import cv2
 
 from groundstation import apf
 from drivers.camera_info import camera_model_from_config
@@ -45,7 +58,8 @@ HELP = "benchmark the front end and the potential field on a video or a built-in
 
 MAX_FRAMES = 100_000                # ~an hour of video at 30 Hz; the bench takes ~20 ms a frame
 RESERVOIR_SIZE = 10_000
-FRONTEND_STAGES = ("detect", "track", "ransac", "undistort", "other", "total", "cpu")
+FRONTEND_STAGES = ("detect", "track", "ransac", "undistort", "detect_wait", "other", "total", "cpu")
+OWN_STAGES = ("track", "ransac", "undistort")    # on the calling thread whatever the overlap
 BARE_STAGES = ("detect", "track", "ransac", "other", "total", "cpu")
 
 
@@ -67,7 +81,24 @@ def add_arguments(p) -> None:
     p.add_argument("--frames", default="300", metavar="N",
                    help=f"frames to process, 2 to {MAX_FRAMES} (default 300)")
     p.add_argument("--config", help="YAML configuration merged over configs/default.yaml")
+    p.add_argument("--overlap", choices=("on", "off"),
+                   help="frontend.overlap: detect on a worker thread while tracking (default: the configuration's)")
+    p.add_argument("--cv-threads", metavar="N",
+                   help="cv2.setNumThreads(N) for both pipelines, 1 to 64 (default: OpenCV's own pool)")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+
+
+def parse_cv_threads(text: str | None) -> int | None:
+    """--cv-threads: a whole number 1..64, else one UsageError line."""
+    if text is None:
+        return None
+    try:
+        n = int(str(text).strip(), 10)
+    except ValueError:
+        n = None
+    if n is None or not 1 <= n <= 64:
+        raise UsageError(f"--cv-threads: expected a whole number from 1 to 64, got {str(text)[:40]!r}")
+    return n
 
 
 def parse_frames(text: str) -> int:
@@ -121,7 +152,6 @@ class BarePaperPipeline:
     """The paper's per-frame calls, bare: goodFeaturesToTrack (the whole frame), LK, RANSAC."""
 
     def __init__(self, params: FrontendParams):
-        import cv2
         self.cv2 = cv2
         self.p = params
         self.crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
@@ -177,46 +207,86 @@ def _frames(args, n: int, width_px: int, height_px: int):
         raise UsageError(str(exc)) from None
 
 
+def _frontend_split(t: dict, cpu_ms: float) -> dict:
+    """The front end's stages of one frame, with `other` (the calling thread's bookkeeping):
+    total = own stages + detect (sequential) or + detect_wait (overlap)."""
+    waited = t["detect_wait"] if "detect_wait" in t else t.get("detect", 0.0)
+    other = t["total"] - sum(t.get(s, 0.0) for s in OWN_STAGES) - waited
+    return {**t, "detect_wait": t.get("detect_wait", 0.0), "other": other, "cpu": cpu_ms}
+
+
+def _same_result(a, b) -> bool:
+    return (np.array_equal(a.inliers_px, b.inliers_px) and np.array_equal(a.prev_inliers_px, b.prev_inliers_px)
+            and a.n_detected == b.n_detected and a.n_tracked == b.n_tracked)
+
+
 def run_bench(cfg: dict, frames, source: str = "") -> dict:
-    """Run both pipelines over `frames` (an iterable of (t_s, gray)); figures as a dict."""
-    tracker = nav = camera = bare = None
+    """Run both pipelines over `frames` (an iterable of (t_s, gray)); figures as a dict. With
+    `frontend.overlap`, the front end without it runs as a third pipeline, interleaved."""
+    tracker = nav = camera = bare = seq = None
     fe = {k: Reservoir() for k in FRONTEND_STAGES}
     bp = {k: Reservoir() for k in BARE_STAGES}
+    sq = {k: Reservoir() for k in ("total", "cpu")}
     apf_ms, step_ms, inliers = Reservoir(), Reservoir(), Reservoir()
     v_goal = np.array([0.4, 0.0])
-    n_frames, inliers_min, busy_s = 0, None, 0.0
-    for k, (t_s, gray) in enumerate(frames):
-        if tracker is None:
-            h, w = gray.shape[:2]
-            camera = camera_model_from_config(cfg).scaled(w, h)
-            tracker = FeatureTracker.from_config(cfg, camera)
-            nav = Navigator.from_config(cfg, camera)
-            bare = BarePaperPipeline(tracker.params)
-        if k % 2:                                   # the other one first on odd frames
-            b = _cpu_timed(bare.step, gray)
-        c0 = time.process_time()                    # all threads of the process: OpenCV's too
-        t0 = time.perf_counter()
-        fr = tracker.process(gray, t_s)
-        t1 = time.perf_counter()
-        cpu_ms = (time.process_time() - c0) * 1e3
-        nav.step(fr.inliers_px, v_goal, t_s)
-        t2 = time.perf_counter()
-        if not k % 2:
-            b = _cpu_timed(bare.step, gray)
-        n_frames += 1
-        busy_s += t2 - t0
-        if k == 0:                                  # the first frame detects only
-            continue
-        t = fr.times_ms
-        t = {**t, "other": t["total"] - sum(t.get(s, 0.0) for s in FRONTEND_STAGES[:4]), "cpu": cpu_ms}
-        for s in FRONTEND_STAGES:
-            fe[s].add(t.get(s, 0.0))
-        for s in BARE_STAGES:
-            bp[s].add(b[s])
-        apf_ms.add((t2 - t1) * 1e3)
-        step_ms.add((t2 - t0) * 1e3)
-        inliers.add(fr.n_inliers)
-        inliers_min = fr.n_inliers if inliers_min is None else min(inliers_min, fr.n_inliers)
+    n_frames, inliers_min, busy_s, differing = 0, None, 0.0, 0
+    try:
+        for k, (t_s, gray) in enumerate(frames):
+            if tracker is None:
+                h, w = gray.shape[:2]
+                camera = camera_model_from_config(cfg).scaled(w, h)
+                tracker = FeatureTracker.from_config(cfg, camera)
+                nav = Navigator.from_config(cfg, camera)
+                bare = BarePaperPipeline(tracker.params)
+                if tracker.params.overlap:
+                    seq = FeatureTracker(dataclasses.replace(tracker.params, overlap=False), camera)
+            res: dict = {}
+
+            def ours():
+                c0 = time.process_time()            # all threads of the process: OpenCV's and ours
+                t0 = time.perf_counter()
+                res["fr"] = tracker.process(gray, t_s)
+                t1 = time.perf_counter()
+                res["cpu"] = (time.process_time() - c0) * 1e3
+                nav.step(res["fr"].inliers_px, v_goal, t_s)
+                t2 = time.perf_counter()
+                res["apf"], res["step"] = (t2 - t1) * 1e3, (t2 - t0) * 1e3
+
+            def sequential():
+                c0 = time.process_time()
+                res["seq"] = seq.process(gray, t_s)
+                res["seq_cpu"] = (time.process_time() - c0) * 1e3
+
+            def paper():
+                res["bare"] = _cpu_timed(bare.step, gray)
+
+            order = [ours, paper] + ([sequential] if seq is not None else [])
+            shift = k % len(order)                  # each pipeline in turn first
+            for run_one in order[shift:] + order[:shift]:
+                run_one()
+            fr, b = res["fr"], res["bare"]
+            n_frames += 1
+            busy_s += res["step"] / 1e3
+            if seq is not None and not _same_result(fr, res["seq"]):
+                differing += 1
+            if k == 0:                                  # the first frame detects only
+                continue
+            t = _frontend_split(fr.times_ms, res["cpu"])
+            for s in FRONTEND_STAGES:
+                fe[s].add(t.get(s, 0.0))
+            for s in BARE_STAGES:
+                bp[s].add(b[s])
+            if seq is not None:
+                sq["total"].add(res["seq"].times_ms["total"])
+                sq["cpu"].add(res["seq_cpu"])
+            apf_ms.add(res["apf"])
+            step_ms.add(res["step"])
+            inliers.add(fr.n_inliers)
+            inliers_min = fr.n_inliers if inliers_min is None else min(inliers_min, fr.n_inliers)
+    finally:
+        for t in (tracker, seq):
+            if t is not None:
+                t.close()
     if n_frames < 2:
         raise UsageError(f"{source or 'input'}: expected at least 2 frames, got {n_frames}")
     h, w = gray.shape[:2]
@@ -251,6 +321,12 @@ def run_bench(cfg: dict, frames, source: str = "") -> dict:
         "bare_stages_ms": {s: bp[s].stats() for s in BARE_STAGES},
         "frontend_vs_bare": round(float(ratio), 3),
         "frontend_vs_bare_cpu": round(float(cpu_ratio), 3),
+        "overlap": bool(tracker.params.overlap),
+        "cv_threads": cv2.getNumThreads(),
+        "sequential_frontend_ms": None if seq is None else {s: sq[s].stats() for s in sq},
+        "sequential_vs_bare": None if seq is None else round(sq["total"].median() / max(bp["total"].median(), 1e-9), 3),
+        "sequential_vs_bare_cpu": None if seq is None else round(sq["cpu"].total / max(bp["cpu"].total, 1e-9), 3),
+        "sequential_frames_differing": None if seq is None else differing,
         "apf_ms": apf_ms.stats(),
         "step_ms": step_ms.stats(),
         "apf_100_features_ms": t_apf.stats(),
@@ -261,13 +337,15 @@ def run_bench(cfg: dict, frames, source: str = "") -> dict:
 
 
 LABELS = {"detect": "detect", "track": "track (LK)", "ransac": "RANSAC", "undistort": "undistort",
-          "other": "other", "total": "total", "cpu": "CPU time, all threads"}
+          "detect_wait": "waiting for the detection", "other": "other", "total": "total", "cpu": "CPU time, all threads"}
 
 
 def _print_human(r: dict) -> None:
     print(f"groundstation bench: {r['frames']} frames {r['size_px'][0]}x{r['size_px'][1]} ({r['source']}), "
           f"selection {r['selection']}, RANSAC {r['ransac_model']}, "
           f"median inliers {r['inliers']['median']:.0f}, load {r['load_1min']}, allocator {r.get('allocator', 'default')}")
+    print(f"OpenCV threads {r['cv_threads']} for both pipelines; front end overlap "
+          f"{'on (detect on a worker while tracking: total < the sum of the rows)' if r['overlap'] else 'off'}")
     fe, bp = r["frontend_stages_ms"], r["bare_stages_ms"]
     print(f"{'per frame, median / p99 ms':26s} {'front end':>17s} {'bare paper calls':>17s} {'ratio':>7s}")
     for s in FRONTEND_STAGES:
@@ -277,6 +355,12 @@ def _print_human(r: dict) -> None:
         print(f"{LABELS[s]:26s} {fe[s]['median']:7.3f} / {fe[s]['p99']:7.3f} {bare} {ratio}")
     print(f"front end / bare OpenCV calls of the paper's pipeline: {r['frontend_vs_bare']:.3f}x "
           f"(CPU time: {r['frontend_vs_bare_cpu']:.3f}x)")
+    sq = r.get("sequential_frontend_ms")
+    if sq:
+        print(f"the same front end without the overlap, interleaved: total {sq['total']['median']:.3f} ms, "
+              f"CPU {sq['cpu']['median']:.3f} ms (median); {r['sequential_vs_bare']:.3f}x the bare calls "
+              f"(CPU time: {r['sequential_vs_bare_cpu']:.3f}x); frames with other inliers than the overlap's: "
+              f"{r['sequential_frames_differing']}")
     rows = [("navigator step (APF)", r["apf_ms"]), ("whole step", r["step_ms"]),
             ("APF alone, 100 features", r["apf_100_features_ms"]),
             ("field map 40x30, 100 features", r["field_map_40x30_ms"])]
@@ -288,7 +372,12 @@ def _print_human(r: dict) -> None:
 
 def run(args) -> int:
     n = parse_frames(args.frames)
+    threads = parse_cv_threads(args.cv_threads)
     cfg = load_config(args.config)
+    if args.overlap:
+        cfg["frontend"]["overlap"] = args.overlap == "on"
+    if threads is not None:
+        cv2.setNumThreads(threads)
     kept = keep_freed_memory()
     source, frames = _frames(args, n, cfg["camera"]["width_px"], cfg["camera"]["height_px"])
     result = run_bench(cfg, frames, source)
