@@ -27,7 +27,7 @@ frontend:
   ransac_model: fundamental  # paper: fundamental (8-point) | homography (ours, a flat floor)
   ransac_threshold_px: 1.0   # ours
   ransac_confidence: 0.99    # ours
-  overlap: true            # ours: detect frame k on a worker thread while LK tracks k-1 -> k (same corners and inliers, ~0.7x the wall time on 2 cores, a little more CPU); false where every core is already busy (parallel study processes)
+  overlap: auto            # ours: auto | always | never: detect frame k on a worker thread while LK tracks k-1 -> k (same corners and inliers; ~0.7x the wall time with a core to spare, slower when the other core is busy: auto probes both ways and keeps the faster)
 
 apf:
   theta_cs_hat_deg: 60.0   # paper: 60 deg in simulation (30 deg in flights)

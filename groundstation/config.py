@@ -107,6 +107,7 @@ RULES: dict[str, tuple] = {
     "frontend.ransac_model": ("choice", {"fundamental", "homography"}),
     "frontend.ransac_threshold_px": ("range", 0.01, 50.0),
     "frontend.ransac_confidence": ("range", 0.5, 0.99999),
+    "frontend.overlap": ("choice", {"auto", "always", "never"}),
     "apf.theta_cs_hat_deg": ("range", 0.0, 360.0),
     "apf.r_px": ("range", 0.0, 10000.0),
     "apf.s_px": ("range", 1e-3, 10000.0),

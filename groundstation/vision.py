@@ -19,14 +19,18 @@ it; groundstation/corners.py chooses the corners of every cell from one response
 | N_f                          | `FrontendResult.n_inliers`       | count                          |
 | stage times                  | `FrontendResult.times_ms`        | ms: track, undistort, ransac, detect, total (detect_wait) |
 
-Overlap (`overlap: true`): detecting frame k's corners needs only frame k, tracking k-1 -> k
-needs only frame k-1's corners and frame k, so `process` hands the detection to one persistent
-worker thread and tracks (LK, undistortion, RANSAC) on the calling thread at the same time;
-both OpenCV calls release the GIL, so on two cores the frame costs about the longer of the two
-in wall time (the CPU time is the same work, plus a thread hand-off). The detections run one at
-a time in frame order, so the corners, tracks and inliers are those of `overlap: false`.
-`close()` stops the worker (it also stops when the tracker is garbage collected); every wait on
-it is bounded (`WORKER_TIMEOUT_S`).
+Overlap (`overlap`): detecting frame k's corners needs only frame k, tracking k-1 -> k needs
+only frame k-1's corners and frame k, so `process` can hand the detection to one persistent
+worker thread and track (LK, undistortion, RANSAC) on the calling thread at the same time; both
+OpenCV calls release the GIL, so with a core to spare the frame costs about the longer of the
+two in wall time. It is the same work on two threads (a little more CPU: the hand-off, and two
+threads sharing caches), and it only pays when the other core is free: on a machine whose other
+core is busy it is slower than doing both in turn. `always` overlaps every frame, `never` none,
+`auto` (the default) overlaps while that is the faster: every `_Chooser.PERIOD` frames it runs
+a few frames the other way and keeps the way with the lower median wall time. The detections run
+one at a time in frame order, so the corners, tracks and inliers are the same whichever way
+(and whatever `auto` chose). `close()` stops the worker (it also stops when the tracker is
+garbage collected); every wait on it is bounded (`WORKER_TIMEOUT_S`).
 
 This module and groundstation/corners.py are the ones in groundstation/ that use OpenCV's
 image functions.
@@ -37,7 +41,9 @@ import queue
 import threading
 import time
 import weakref
+from collections import deque
 from dataclasses import dataclass, field
+from statistics import median
 from typing import Callable
 
 import cv2
@@ -47,6 +53,7 @@ from groundstation.camera_model import CameraModel
 from groundstation.corners import CornerDetector
 
 MIN_POINTS = {"fundamental": 8, "homography": 4}   # RANSAC models' minimum correspondences
+OVERLAP_MODES = ("auto", "always", "never")
 WORKER_TIMEOUT_S = 10.0    # ours: a detection takes milliseconds; this long means the worker is stuck
 
 
@@ -66,7 +73,7 @@ class FrontendParams:
     ransac_model: str = "fundamental"  # paper
     ransac_threshold_px: float = 1.0
     ransac_confidence: float = 0.99
-    overlap: bool = True               # detect on a worker thread while tracking (same results)
+    overlap: str = "auto"              # auto | always | never: detect on a worker while tracking
 
     @staticmethod
     def from_config(cfg: dict) -> "FrontendParams":
@@ -154,6 +161,33 @@ class _Worker:
         return self._thread.is_alive()
 
 
+class _Chooser:
+    """`overlap: auto`: overlap or not, whichever has the lower median wall time per frame over
+    its last `PROBE` frames. Overlapping first; every `PERIOD` frames the other way runs for
+    `PROBE` frames, then the faster is kept for the next period. Only the latency depends on
+    the choice, never a result."""
+    PERIOD = 120          # ours: frames between probes (4 s at 30 Hz: follows a load change)
+    PROBE = 7             # ours: frames a probe runs the other way (6 %); their median, so a
+    #                       frame the scheduler delayed does not decide
+
+    def __init__(self):
+        self.times_ms = {True: deque(maxlen=self.PROBE), False: deque(maxlen=self.PROBE)}
+        self.current = True
+        self.frames = 0
+
+    def overlap(self) -> bool:
+        """How the next frame runs."""
+        probing = self.frames % self.PERIOD >= self.PERIOD - self.PROBE
+        return self.current != probing
+
+    def record(self, overlapped: bool, total_ms: float) -> None:
+        """The wall time of a frame that ran `overlapped` (as `overlap()` said)."""
+        self.times_ms[overlapped].append(total_ms)
+        self.frames += 1
+        if self.frames % self.PERIOD == 0 and all(self.times_ms.values()):
+            self.current = median(self.times_ms[True]) <= median(self.times_ms[False])
+
+
 class FeatureTracker:
     """Feed one frame at a time with `process`; `reset()` forgets the previous frame; `close()`
     stops the detection worker (`overlap`; started at the first frame that uses it)."""
@@ -161,6 +195,8 @@ class FeatureTracker:
     def __init__(self, params: FrontendParams, camera: CameraModel):
         if params.ransac_model not in MIN_POINTS:
             raise ValueError(f"ransac_model: expected fundamental or homography, got {params.ransac_model!r}")
+        if params.overlap not in OVERLAP_MODES:
+            raise ValueError(f"overlap: expected one of {', '.join(OVERLAP_MODES)}, got {params.overlap!r}")
         self.params = params
         self.camera = camera
         self._lk_criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
@@ -171,6 +207,7 @@ class FeatureTracker:
         self._prev_pts = np.zeros((0, 1, 2), np.float32)
         self._worker: _Worker | None = None
         self._finalizer: weakref.finalize | None = None
+        self.chooser = _Chooser() if params.overlap == "auto" else None
 
     def _start_worker(self) -> _Worker:
         self._worker = _Worker("frontend-detect")
@@ -213,7 +250,8 @@ class FeatureTracker:
         corner is detected there and tracks that land there are dropped. `detected`: a callable
         giving `detect(gray, masked_rows)` of this frame computed elsewhere (the batch simulator
         runs the detection on another thread while this one tracks): the same result. Without
-        it and with `overlap`, the detection runs on this tracker's worker while it tracks.
+        it and when overlapping (`overlap`), the detection runs on this tracker's worker while it
+        tracks.
         `times_ms["detect"]` is the detection's own time wherever it ran; `total` is the wall
         time of the call; with the overlap, `detect_wait` is how long this thread then waited
         for the detection (`total` is then less than the sum of the stages)."""
@@ -224,7 +262,8 @@ class FeatureTracker:
             gray = cv2.cvtColor(gray, cv2.COLOR_BGR2GRAY)
         ms = {"track": 0.0, "undistort": 0.0, "ransac": 0.0}
         job = None
-        if detected is None and p.overlap:
+        overlap = p.overlap == "always" or (self.chooser is not None and self.chooser.overlap())
+        if detected is None and overlap:
             job = (self._worker or self._start_worker()).submit(self._timed_detect, gray, masked_rows)
         try:
             inl0, inl1, out1, n_tracked = self._track(gray, masked_rows, ms)
@@ -238,6 +277,8 @@ class FeatureTracker:
         self._prev_pts = pts
         self._prev_gray = gray
         ms["total"] = (clock() - t_start) * 1e3
+        if self.chooser is not None and detected is None and "track" in ms and ms["track"] > 0:
+            self.chooser.record(job is not None, ms["total"])     # frames that did both stages
         return FrontendResult(t_s, inl1, inl0, out1, int(len(pts)), n_tracked, ms)
 
     def _timed_detect(self, gray: np.ndarray, masked_rows: np.ndarray | None,

@@ -40,9 +40,10 @@ def test_bench_json_on_the_synthetic_sequence():
         assert split["cpu"]["mean"] > 0
     fe_split, bare_split = out["frontend_stages_ms"], out["bare_stages_ms"]
     assert bare_split["total"]["mean"] >= bare_split["detect"]["mean"] + bare_split["track"]["mean"] - 1e-3
-    # The front end's overlap (the default): the detection runs while it tracks, so its total
-    # is the tracking thread's stages plus its wait for the detection, and at least the detection.
-    assert out["overlap"] is True and fe_split["detect_wait"]["mean"] > 0
+    # The front end's overlap (the default, auto: overlapping first): the detection runs while
+    # it tracks, so its total is the tracking thread's stages plus its wait for the detection,
+    # and at least the detection.
+    assert out["overlap"] == "auto" and out["overlapped_frames"] == 11 and fe_split["detect_wait"]["mean"] > 0
     assert fe_split["total"]["mean"] >= fe_split["track"]["mean"] + fe_split["detect_wait"]["mean"] - 1e-3
     assert fe_split["total"]["mean"] >= fe_split["detect"]["mean"] - 1e-3
     # ... and the same front end without it, interleaved, gave the very inliers of every frame.
@@ -118,17 +119,17 @@ def test_bench_human_output_gives_each_stage_and_the_ratio_to_the_bare_calls():
     assert 0.2 <= fps * step[0] / 1000.0 <= 1.5, (fps, step)
 
 
-def test_bench_overlap_off_and_one_opencv_thread():
-    r = gs("bench", "--frames", "8", "--overlap", "off", "--cv-threads", "1", "--json")
+def test_bench_overlap_never_and_one_opencv_thread():
+    r = gs("bench", "--frames", "8", "--overlap", "never", "--cv-threads", "1", "--json")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
-    assert out["overlap"] is False and out["cv_threads"] == 1
+    assert out["overlap"] == "never" and out["overlapped_frames"] == 0 and out["cv_threads"] == 1
     assert out["sequential_frontend_ms"] is None and out["frontend_stages_ms"]["detect_wait"]["mean"] == 0
     fe = out["frontend_stages_ms"]
     assert fe["total"]["mean"] >= fe["detect"]["mean"] + fe["track"]["mean"] - 1e-3
-    r = gs("bench", "--frames", "4", "--cv-threads", "1")
+    r = gs("bench", "--frames", "4", "--cv-threads", "1", "--overlap", "always")
     assert r.returncode == 0, r.stderr
-    assert "OpenCV threads 1 for both pipelines; front end overlap on" in r.stdout
+    assert "OpenCV threads 1 for both pipelines; front end overlap always: 3 of 3 frames" in r.stdout
     assert "the same front end without the overlap, interleaved" in r.stdout
 
 

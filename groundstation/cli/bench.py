@@ -13,11 +13,11 @@ shared machine it is the steadier of the two, and it is what the overlap does no
 
 Both pipelines run with the same OpenCV thread setting (`--cv-threads`, default OpenCV's own
 pool, printed in the header): the bare calls get OpenCV's pool exactly when the front end does
-(LK is the call that uses it). With `frontend.overlap` (`--overlap on|off` overrides it) the
-front end detects on its worker thread while it tracks: its `detect` row is the detection's
+(LK is the call that uses it). With `frontend.overlap` (`--overlap auto|always|never` overrides
+it) the front end detects on its worker thread while it tracks: its `detect` row is the detection's
 own time on the worker, `detect_wait` how long the tracking thread then waited for it, and
 `total` the wall time of the call (less than the sum of the rows); `other` is the calling
-thread's bookkeeping. With the overlap on, the same front end without it runs interleaved as a
+thread's bookkeeping. Unless the overlap is `never`, the same front end with `never` runs interleaved as a
 third pipeline (A/B in one run): its total and CPU time, and whether it gave the very inliers
 of every frame, are printed below the table.
 
@@ -51,7 +51,7 @@ from drivers.camera_info import camera_model_from_config
 from groundstation.cli import UsageError
 from groundstation.config import load_config
 from groundstation.navigator import Navigator
-from groundstation.vision import FeatureTracker, FrontendParams
+from groundstation.vision import OVERLAP_MODES, FeatureTracker, FrontendParams
 
 NAME = "bench"
 HELP = "benchmark the front end and the potential field on a video or a built-in synthetic sequence"
@@ -81,7 +81,7 @@ def add_arguments(p) -> None:
     p.add_argument("--frames", default="300", metavar="N",
                    help=f"frames to process, 2 to {MAX_FRAMES} (default 300)")
     p.add_argument("--config", help="YAML configuration merged over configs/default.yaml")
-    p.add_argument("--overlap", choices=("on", "off"),
+    p.add_argument("--overlap", choices=OVERLAP_MODES,
                    help="frontend.overlap: detect on a worker thread while tracking (default: the configuration's)")
     p.add_argument("--cv-threads", metavar="N",
                    help="cv2.setNumThreads(N) for both pipelines, 1 to 64 (default: OpenCV's own pool)")
@@ -217,7 +217,8 @@ def _frontend_split(t: dict, cpu_ms: float) -> dict:
 
 def _same_result(a, b) -> bool:
     return (np.array_equal(a.inliers_px, b.inliers_px) and np.array_equal(a.prev_inliers_px, b.prev_inliers_px)
-            and a.n_detected == b.n_detected and a.n_tracked == b.n_tracked)
+            and np.array_equal(a.outliers_px, b.outliers_px) and a.n_detected == b.n_detected
+            and a.n_tracked == b.n_tracked)
 
 
 def run_bench(cfg: dict, frames, source: str = "") -> dict:
@@ -229,7 +230,7 @@ def run_bench(cfg: dict, frames, source: str = "") -> dict:
     sq = {k: Reservoir() for k in ("total", "cpu")}
     apf_ms, step_ms, inliers = Reservoir(), Reservoir(), Reservoir()
     v_goal = np.array([0.4, 0.0])
-    n_frames, inliers_min, busy_s, differing = 0, None, 0.0, 0
+    n_frames, inliers_min, busy_s, differing, overlapped = 0, None, 0.0, 0, 0
     try:
         for k, (t_s, gray) in enumerate(frames):
             if tracker is None:
@@ -238,8 +239,8 @@ def run_bench(cfg: dict, frames, source: str = "") -> dict:
                 tracker = FeatureTracker.from_config(cfg, camera)
                 nav = Navigator.from_config(cfg, camera)
                 bare = BarePaperPipeline(tracker.params)
-                if tracker.params.overlap:
-                    seq = FeatureTracker(dataclasses.replace(tracker.params, overlap=False), camera)
+                if tracker.params.overlap != "never":
+                    seq = FeatureTracker(dataclasses.replace(tracker.params, overlap="never"), camera)
             res: dict = {}
 
             def ours():
@@ -271,6 +272,7 @@ def run_bench(cfg: dict, frames, source: str = "") -> dict:
                 differing += 1
             if k == 0:                                  # the first frame detects only
                 continue
+            overlapped += "detect_wait" in fr.times_ms
             t = _frontend_split(fr.times_ms, res["cpu"])
             for s in FRONTEND_STAGES:
                 fe[s].add(t.get(s, 0.0))
@@ -321,7 +323,8 @@ def run_bench(cfg: dict, frames, source: str = "") -> dict:
         "bare_stages_ms": {s: bp[s].stats() for s in BARE_STAGES},
         "frontend_vs_bare": round(float(ratio), 3),
         "frontend_vs_bare_cpu": round(float(cpu_ratio), 3),
-        "overlap": bool(tracker.params.overlap),
+        "overlap": tracker.params.overlap,
+        "overlapped_frames": overlapped,
         "cv_threads": cv2.getNumThreads(),
         "sequential_frontend_ms": None if seq is None else {s: sq[s].stats() for s in sq},
         "sequential_vs_bare": None if seq is None else round(sq["total"].median() / max(bp["total"].median(), 1e-9), 3),
@@ -344,8 +347,9 @@ def _print_human(r: dict) -> None:
     print(f"groundstation bench: {r['frames']} frames {r['size_px'][0]}x{r['size_px'][1]} ({r['source']}), "
           f"selection {r['selection']}, RANSAC {r['ransac_model']}, "
           f"median inliers {r['inliers']['median']:.0f}, load {r['load_1min']}, allocator {r.get('allocator', 'default')}")
-    print(f"OpenCV threads {r['cv_threads']} for both pipelines; front end overlap "
-          f"{'on (detect on a worker while tracking: total < the sum of the rows)' if r['overlap'] else 'off'}")
+    print(f"OpenCV threads {r['cv_threads']} for both pipelines; front end overlap {r['overlap']}: "
+          f"{r['overlapped_frames']} of {r['frames'] - 1} frames detected on the worker while tracking "
+          f"(there the total is less than the sum of the rows)")
     fe, bp = r["frontend_stages_ms"], r["bare_stages_ms"]
     print(f"{'per frame, median / p99 ms':26s} {'front end':>17s} {'bare paper calls':>17s} {'ratio':>7s}")
     for s in FRONTEND_STAGES:
@@ -375,7 +379,7 @@ def run(args) -> int:
     threads = parse_cv_threads(args.cv_threads)
     cfg = load_config(args.config)
     if args.overlap:
-        cfg["frontend"]["overlap"] = args.overlap == "on"
+        cfg["frontend"]["overlap"] = args.overlap
     if threads is not None:
         cv2.setNumThreads(threads)
     kept = keep_freed_memory()
