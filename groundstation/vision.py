@@ -156,10 +156,6 @@ class _Worker:
         if self._thread is not threading.current_thread():
             self._thread.join(timeout_s)
 
-    @property
-    def alive(self) -> bool:
-        return self._thread.is_alive()
-
 
 class _Chooser:
     """`overlap: auto`: overlap or not, whichever has the lower median wall time per frame over

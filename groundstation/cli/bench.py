@@ -13,13 +13,13 @@ shared machine it is the steadier of the two, and it is what the overlap does no
 
 Both pipelines run with the same OpenCV thread setting (`--cv-threads`, default OpenCV's own
 pool, printed in the header): the bare calls get OpenCV's pool exactly when the front end does
-(LK is the call that uses it). With `frontend.overlap` (`--overlap auto|always|never` overrides
-it) the front end detects on its worker thread while it tracks: its `detect` row is the detection's
-own time on the worker, `detect_wait` how long the tracking thread then waited for it, and
-`total` the wall time of the call (less than the sum of the rows); `other` is the calling
-thread's bookkeeping. Unless the overlap is `never`, the same front end with `never` runs interleaved as a
-third pipeline (A/B in one run): its total and CPU time, and whether it gave the very inliers
-of every frame, are printed below the table.
+(LK is the call that uses it). With `frontend.overlap` (`--overlap auto|always|never`
+overrides it) the front end detects on its worker thread while it tracks: its `detect` row is
+the detection's own time on the worker, `detect_wait` how long the tracking thread then waited
+for it, and `total` the wall time of the call (less than the sum of the rows); `other` is the
+calling thread's bookkeeping. Unless the overlap is `never`, the same front end with `never`
+runs interleaved as a third pipeline (an A/B in one run): its total and CPU time, and whether
+it gave the very inliers of every frame, are printed below the table.
 
 Before measuring, the C allocator is told to keep freed memory for reuse (`keep_freed_memory`):
 OpenCV allocates megabytes of temporaries per call, and whether glibc hands them back to the
