@@ -224,13 +224,24 @@ class CornerDetector:
     def detect(self, gray: np.ndarray, masked_rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """`masked_rows` (optional (H,) bool): rows where no corner may be taken (the signal
         gate's interference mask); as goodFeaturesToTrack's mask, the quality level is then
-        relative to the strongest response outside them."""
+        relative to the strongest response outside them. The same as `select(response(...))`."""
+        return self.select(self.response(gray, masked_rows))
+
+    def response(self, gray: np.ndarray, masked_rows: np.ndarray | None = None) -> np.ndarray:
+        """The first half of `detect`: the corner response of the frame (into a buffer kept
+        between frames: valid until the next call), zero in `masked_rows`. One OpenCV call, so
+        another thread can compute it while this one holds the GIL (vision.py's overlap)."""
         h, w = gray.shape[:2]
         if self._shape != (h, w):
             self._setup(h, w)
         E = cv2.cornerMinEigenVal(gray, self.block_size, dst=self._eig, ksize=3)
         if masked_rows is not None and masked_rows.any():
             E[np.asarray(masked_rows, bool)] = 0.0
+        return E
+
+    def select(self, E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The second half of `detect`: the corners chosen from `response`'s result."""
+        w = E.shape[1]
         thr = self._thresholds(E)
         tau = np.maximum(thr, self._tau)
         thr_l, tau_l = thr.tolist(), tau.tolist()

@@ -20,10 +20,12 @@ it; groundstation/corners.py chooses the corners of every cell from one response
 | stage times                  | `FrontendResult.times_ms`        | ms: track, undistort, ransac, detect, total (detect_wait) |
 
 Overlap (`overlap`): detecting frame k's corners needs only frame k, tracking k-1 -> k needs
-only frame k-1's corners and frame k, so `process` can hand the detection to one persistent
-worker thread and track (LK, undistortion, RANSAC) on the calling thread at the same time; both
-OpenCV calls release the GIL, so with a core to spare the frame costs about the longer of the
-two in wall time. It is the same work on two threads (a little more CPU: the hand-off, and two
+only frame k-1's corners and frame k, so `process` can hand the corner response of frame k
+(`cv2.cornerMinEigenVal`, two thirds of the detection) to one persistent worker thread and
+track (LK, undistortion, RANSAC) on the calling thread at the same time, then select the corners
+from the response. Both OpenCV calls release the GIL, and the worker runs no Python to speak of,
+so with a core to spare the frame costs about the tracking plus the selection in wall time. It
+is the same work on two threads (a little more CPU: the hand-off, and two
 threads sharing caches), and it only pays when the other core is free: on a machine whose other
 core is busy it is slower than doing both in turn. `always` overlaps every frame, `never` none,
 `auto` (the default) overlaps while that is the faster: every `_Chooser.PERIOD` frames it runs
@@ -260,16 +262,29 @@ class FeatureTracker:
         job = None
         overlap = p.overlap == "always" or (self.chooser is not None and self.chooser.overlap())
         if detected is None and overlap:
-            job = (self._worker or self._start_worker()).submit(self._timed_detect, gray, masked_rows)
+            # The worker computes the corner response (OpenCV alone, the GIL released) while
+            # this thread tracks, then this one selects the corners from it: the worker never
+            # needs the GIL while this thread runs Python. A subclass's own `detect` runs whole
+            # on the worker.
+            split = type(self).detect is FeatureTracker.detect
+            job = (self._worker or self._start_worker()).submit(
+                self._timed, self._corners.response if split else self.detect, gray, masked_rows)
         try:
             inl0, inl1, out1, n_tracked = self._track(gray, masked_rows, ms)
         finally:
             if job is not None:             # never leave the worker detecting behind our back
                 t0 = clock()
-                pts, ms["detect"] = job.wait(WORKER_TIMEOUT_S)
-                ms["detect_wait"] = (clock() - t0) * 1e3
+                out, ms["detect"] = job.wait(WORKER_TIMEOUT_S)
+                t1 = clock()
+                ms["detect_wait"] = (t1 - t0) * 1e3
         if job is None:
-            pts, ms["detect"] = self._timed_detect(gray, masked_rows, detected)
+            pts, ms["detect"] = self._timed(self.detect if detected is None else detected,
+                                            *(() if detected is not None else (gray, masked_rows)))
+        elif split:
+            pts = self._corners.select(out)[0]
+            ms["detect"] += (clock() - t1) * 1e3
+        else:
+            pts = out
         self._prev_pts = pts
         self._prev_gray = gray
         ms["total"] = (clock() - t_start) * 1e3
@@ -277,11 +292,12 @@ class FeatureTracker:
             self.chooser.record(job is not None, ms["total"])     # frames that did both stages
         return FrontendResult(t_s, inl1, inl0, out1, int(len(pts)), n_tracked, ms)
 
-    def _timed_detect(self, gray: np.ndarray, masked_rows: np.ndarray | None,
-                      detected: Callable[[], np.ndarray] | None = None) -> tuple[np.ndarray, float]:
+    @staticmethod
+    def _timed(fn: Callable, *args) -> tuple:
+        """(fn(*args), its wall time in ms)."""
         t0 = time.perf_counter()
-        pts = self.detect(gray, masked_rows) if detected is None else detected()
-        return pts, (time.perf_counter() - t0) * 1e3
+        out = fn(*args)
+        return out, (time.perf_counter() - t0) * 1e3
 
     def _track(self, gray: np.ndarray, masked_rows: np.ndarray | None, ms: dict):
         """LK from the previous frame's corners into `gray`, undistortion, RANSAC: (inliers in the

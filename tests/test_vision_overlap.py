@@ -89,6 +89,23 @@ def test_detection_runs_on_the_worker_while_the_caller_tracks():
     assert seen == [threading.current_thread().name]
 
 
+def test_the_worker_computes_the_response_and_the_caller_selects():
+    # The tracker's own detection is split: the corner response (one OpenCV call) on the
+    # worker, the selection from it on the calling thread.
+    seen = []
+    with tracker("always") as t:
+        corners = t._corners
+        for name in ("response", "select"):
+            def spy(*a, _f=getattr(corners, name), _n=name):
+                seen.append((_n, threading.current_thread().name))
+                return _f(*a)
+            setattr(corners, name, spy)
+        for k, g in enumerate(FRAMES[:3]):
+            t.process(g, k / 30)
+    me = threading.current_thread().name
+    assert seen == [("response", "frontend-detect"), ("select", me)] * 3
+
+
 def test_one_worker_for_the_whole_run_and_close_stops_it():
     before = len(detect_threads())
     t = tracker("always")
