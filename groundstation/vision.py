@@ -17,22 +17,22 @@ it; groundstation/corners.py chooses the corners of every cell from one response
 | inliers p_i (RANSAC)         | `FrontendResult.inliers_px`      | (N, 2) px, undistorted, frame k |
 | the same in frame k-1        | `FrontendResult.prev_inliers_px` | (N, 2) px, undistorted          |
 | N_f                          | `FrontendResult.n_inliers`       | count                          |
-| stage times                  | `FrontendResult.times_ms`        | ms: track, undistort, ransac, detect, total (detect_wait) |
+| stage times                  | `FrontendResult.times_ms`        | ms: track, undistort, ransac, detect, total (+ detect_wait, select) |
 
 Overlap (`overlap`): detecting frame k's corners needs only frame k, tracking k-1 -> k needs
 only frame k-1's corners and frame k, so `process` can hand the corner response of frame k
 (`cv2.cornerMinEigenVal`, two thirds of the detection) to one persistent worker thread and
-track (LK, undistortion, RANSAC) on the calling thread at the same time, then select the corners
-from the response. Both OpenCV calls release the GIL, and the worker runs no Python to speak of,
-so with a core to spare the frame costs about the tracking plus the selection in wall time. It
-is the same work on two threads (a little more CPU: the hand-off, and two
-threads sharing caches), and it only pays when the other core is free: on a machine whose other
-core is busy it is slower than doing both in turn. `always` overlaps every frame, `never` none,
-`auto` (the default) overlaps while that is the faster: every `_Chooser.PERIOD` frames it runs
-a few frames the other way and keeps the way with the lower median wall time. The detections run
-one at a time in frame order, so the corners, tracks and inliers are the same whichever way
-(and whatever `auto` chose). `close()` stops the worker (it also stops when the tracker is
-garbage collected); every wait on it is bounded (`WORKER_TIMEOUT_S`).
+track (LK, undistortion, RANSAC) on the calling thread at the same time, then select the
+corners from the response. Both OpenCV calls release the GIL, and the worker runs no Python to
+speak of, so with a core to spare the frame costs about the tracking plus the selection in wall
+time. It is the same work on two threads (a little more CPU: the hand-off, and two threads
+sharing caches), and it only pays when the other core is free: on a machine whose other core is
+busy it is slower than doing both in turn. `always` overlaps every frame, `never` none, `auto`
+(the default) overlaps while that is the faster: every `_Chooser.PERIOD` frames it runs a few
+frames the other way and keeps the way with the lower median wall time. The detections run one
+at a time in frame order, so the corners, tracks and inliers are the same whichever way (and
+whatever `auto` chose). `close()` stops the worker (it also stops when the tracker is garbage
+collected); every wait on it is bounded (`WORKER_TIMEOUT_S`).
 
 This module and groundstation/corners.py are the ones in groundstation/ that use OpenCV's
 image functions.
@@ -90,7 +90,7 @@ class FrontendResult:
     outliers_px: np.ndarray         # (M, 2) tracked but rejected by RANSAC, undistorted
     n_detected: int                 # corners detected in this frame (tracked into the next one)
     n_tracked: int                  # tracks from the previous frame that LK kept
-    times_ms: dict = field(default_factory=dict)   # track, undistort, ransac, detect, total; detect_wait (overlap)
+    times_ms: dict = field(default_factory=dict)   # track, undistort, ransac, detect, total; detect_wait, select (overlap)
 
     @property
     def n_inliers(self) -> int:
@@ -252,7 +252,8 @@ class FeatureTracker:
         tracks.
         `times_ms["detect"]` is the detection's own time wherever it ran; `total` is the wall
         time of the call; with the overlap, `detect_wait` is how long this thread then waited
-        for the detection (`total` is then less than the sum of the stages)."""
+        for the worker and `select` the part of `detect` it then did itself (`total` is then
+        less than the sum of the stages)."""
         p = self.params
         clock = time.perf_counter
         t_start = clock()
@@ -282,7 +283,8 @@ class FeatureTracker:
                                             *(() if detected is not None else (gray, masked_rows)))
         elif split:
             pts = self._corners.select(out)[0]
-            ms["detect"] += (clock() - t1) * 1e3
+            ms["select"] = (clock() - t1) * 1e3
+            ms["detect"] += ms["select"]
         else:
             pts = out
         self._prev_pts = pts

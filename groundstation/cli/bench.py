@@ -13,13 +13,14 @@ shared machine it is the steadier of the two, and it is what the overlap does no
 
 Both pipelines run with the same OpenCV thread setting (`--cv-threads`, default OpenCV's own
 pool, printed in the header): the bare calls get OpenCV's pool exactly when the front end does
-(LK is the call that uses it). With `frontend.overlap` (`--overlap auto|always|never`
-overrides it) the front end detects on its worker thread while it tracks: its `detect` row is
-the detection's own time on the worker, `detect_wait` how long the tracking thread then waited
-for it, and `total` the wall time of the call (less than the sum of the rows); `other` is the
-calling thread's bookkeeping. Unless the overlap is `never`, the same front end with `never`
-runs interleaved as a third pipeline (an A/B in one run): its total and CPU time, and whether
-it gave the very inliers of every frame, are printed below the table.
+(LK is the call that uses it). With `frontend.overlap` (`--overlap auto|always|never` overrides
+it) the front end detects on its worker thread while it tracks: its `detect` row is the
+detection's own time (the response on the worker, the selection from it on the calling thread),
+`detect_wait` how long the tracking thread waited for the worker, and `total` the wall time of
+the call (less than the sum of the rows); `other` is the calling thread's bookkeeping. Unless
+the overlap is `never`, the same front end with `never` runs interleaved as a third pipeline
+(an A/B in one run): its total and CPU time, and whether it gave the very inliers of every
+frame, are printed below the table.
 
 Before measuring, the C allocator is told to keep freed memory for reuse (`keep_freed_memory`):
 OpenCV allocates megabytes of temporaries per call, and whether glibc hands them back to the
@@ -209,8 +210,9 @@ def _frames(args, n: int, width_px: int, height_px: int):
 
 def _frontend_split(t: dict, cpu_ms: float) -> dict:
     """The front end's stages of one frame, with `other` (the calling thread's bookkeeping):
-    total = own stages + detect (sequential) or + detect_wait (overlap)."""
-    waited = t["detect_wait"] if "detect_wait" in t else t.get("detect", 0.0)
+    total = own stages + detect (in turn), or + detect_wait + select (the part of the detection
+    done on the calling thread) with the overlap."""
+    waited = t["detect_wait"] + t.get("select", 0.0) if "detect_wait" in t else t.get("detect", 0.0)
     other = t["total"] - sum(t.get(s, 0.0) for s in OWN_STAGES) - waited
     return {**t, "detect_wait": t.get("detect_wait", 0.0), "other": other, "cpu": cpu_ms}
 
