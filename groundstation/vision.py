@@ -278,9 +278,10 @@ class FeatureTracker:
                 out, ms["detect"] = job.wait(WORKER_TIMEOUT_S)
                 t1 = clock()
                 ms["detect_wait"] = (t1 - t0) * 1e3
-        if job is None:
-            pts, ms["detect"] = self._timed(self.detect if detected is None else detected,
-                                            *(() if detected is not None else (gray, masked_rows)))
+        if detected is not None:
+            pts, ms["detect"] = self._timed(detected)
+        elif job is None:
+            pts, ms["detect"] = self._timed(self.detect, gray, masked_rows)
         elif split:
             pts = self._corners.select(out)[0]
             ms["select"] = (clock() - t1) * 1e3
@@ -290,7 +291,7 @@ class FeatureTracker:
         self._prev_pts = pts
         self._prev_gray = gray
         ms["total"] = (clock() - t_start) * 1e3
-        if self.chooser is not None and detected is None and "track" in ms and ms["track"] > 0:
+        if self.chooser is not None and detected is None and ms["track"] > 0:
             self.chooser.record(job is not None, ms["total"])     # frames that did both stages
         return FrontendResult(t_s, inl1, inl0, out1, int(len(pts)), n_tracked, ms)
 
