@@ -136,11 +136,13 @@ class ClosedLoop:
         self.supervisor.request(cmd)
 
     def close(self) -> None:
+        """Close the observers and stop the tracker's detection worker (`frontend.overlap`)."""
         for obs in self.observers:
             try:
                 obs.close()
             except Exception:      # a viewer failing at exit must not hide the flight's result
                 pass
+        self.tracker.close()
 
     # ---- helpers ---------------------------------------------------------------------------
     def _attitude_at(self, t_s: float) -> tuple[np.ndarray, float]:

@@ -219,6 +219,7 @@ def _fly_connected(f: _Flight) -> dict:
                                  recorder=f.log)
         finally:
             console.close()
+            loop.tracker.close()                    # its detection worker (the observers close below)
         if watch is not None:
             result.summary["max_yaw_error_deg"] = round(watch.max_seen_deg, 2)
         return result.summary
