@@ -6,10 +6,13 @@ reference loop measured in the same run, and where the time goes.
 
 Per world, in this process (no viewer; world generation outside the timing), in turn so that
 each sees the same machine load:
-- `pipelined`: the simulator as `groundstation sim` runs it (`sim.pipeline: true`: render and
-  front end on worker threads);
-- `one thread`: the same run with `sim.pipeline: false` (identical results), with the per-frame
-  stage split (front end and its stages, the rest of the loop step, render, physics/devices);
+- `processes`: `sim.pipeline: process` (render and front end in child processes, frames through
+  shared memory: groundstation/sim_pipeline.py);
+- `threads`: `sim.pipeline: thread` (render and front end on worker threads);
+- `one thread`: `sim.pipeline: off` (everything in line), with the per-frame stage split (front
+  end and its stages, the rest of the loop step, render, physics/devices);
+- `pipelined`: the row of the default mode (configs/default.yaml `sim.pipeline`), as
+  `groundstation sim` runs it; all rows give identical results (checked: `results identical`);
 - `naive`: a reference loop as one writes it plainly from DESIGN.md, single-threaded: render
   the floor under the vehicle (one `cv2.warpPerspective` of the full-resolution floor picture,
   Gaussian noise of `sim_camera.noise_sigma` drawn with `rng.normal` and clipped), the paper's
@@ -18,7 +21,8 @@ each sees the same machine load:
   inliers, and a kinematic vehicle that takes the command; no latency, odometry or supervisor;
   as many frames as the simulated run had.
 Real-time factor = simulated time / wall time of the run (the naive loop: frames / 30 Hz / wall).
-CPU = process time (all threads) per frame. `--busy` keeps one core busy with a spinning child
+CPU = process time per frame, all threads and the pipeline's child processes (reaped children's
+rusage). `--busy` keeps one core busy with a spinning child
 process for the whole benchmark (the "other core busy" figure); the child is stopped at the end.
 The 1-minute load average is printed with every figure.
 """
@@ -29,6 +33,7 @@ import json
 import math
 import os
 import platform
+import resource
 import subprocess
 import sys
 import time
@@ -67,12 +72,20 @@ def world_files(world: str) -> tuple[str, str]:
     return str(ROOT / "configs" / "worlds" / f"{world}.yaml"), str(ROOT / "configs" / "missions" / f"{world}.yaml")
 
 
-def sim_run(world: str, state: str, seed: int, pipeline: bool) -> dict:
-    """One simulated run; with the stage split when not pipelined (the split needs one thread)."""
+def cpu_s() -> float:
+    """CPU time of this process (all threads) and of its reaped children (the pipeline's)."""
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + ch.ru_utime + ch.ru_stime
+
+
+def sim_run(world: str, state: str, seed: int, pipeline: str) -> dict:
+    """One simulated run (`sim.pipeline` = `pipeline`); with the stage split when in line (the
+    split needs one thread)."""
     import drivers.sim.camera as cam_mod
 
     cfg = load_config()
     cfg["sim"]["pipeline"] = pipeline
+    pipeline = pipeline != "off"
     render_ms: list[float] = []
     original = cam_mod.SimCamera.render
 
@@ -86,16 +99,16 @@ def sim_run(world: str, state: str, seed: int, pipeline: bool) -> dict:
     timer = StageTimer()
     if not pipeline:
         cam_mod.SimCamera.render = timed_render
-    c0 = time.process_time()
+    c0 = cpu_s()
     try:
         result, _, _ = run_one(Scenario(cfg, *world_files(world), state), seed, () if pipeline else (timer,))
     finally:
         cam_mod.SimCamera.render = original
-    cpu_s = time.process_time() - c0
+    cpu = cpu_s() - c0
     s = result.summary
     n = max(1, s["frames"])
     out = {"frames": s["frames"], "sim_time_s": s["sim_time_s"], "wall_time_s": s["wall_time_s"],
-           "realtime_factor": s["realtime_factor"], "cpu_ms_per_frame": cpu_s * 1e3 / n,
+           "realtime_factor": s["realtime_factor"], "cpu_ms_per_frame": cpu * 1e3 / n, "mode": result.pipeline,
            "wall_ms_per_frame": s["wall_time_s"] * 1e3 / n, "reached_goal": s["reached_goal"],
            "summary": {k: v for k, v in s.items() if k not in ("wall_time_s", "realtime_factor")}}
     if not pipeline:
@@ -206,18 +219,21 @@ def bench(world: str, state: str, seed: int, repeat: int) -> dict:
     from drivers.sim.world import load_world
 
     load_world(world_files(world)[0])                  # generate the floor outside the timing
-    runs = {"pipelined": [], "one_thread": [], "naive": []}
+    runs = {"processes": [], "threads": [], "one_thread": [], "naive": []}
     loads = []
     for _ in range(repeat):
-        runs["pipelined"].append(sim_run(world, state, seed, True))
-        loads.append(os.getloadavg()[0])
-        runs["one_thread"].append(sim_run(world, state, seed, False))
-        loads.append(os.getloadavg()[0])
+        for key, mode in (("processes", "process"), ("threads", "thread"), ("one_thread", "off")):
+            runs[key].append(sim_run(world, state, seed, mode))
+            loads.append(os.getloadavg()[0])
         runs["naive"].append(naive_run(world, seed, runs["one_thread"][-1]["frames"]))
         loads.append(os.getloadavg()[0])
-    same = all(r["summary"] == runs["one_thread"][0]["summary"] for r in runs["pipelined"] + runs["one_thread"])
+    sims = runs["processes"] + runs["threads"] + runs["one_thread"]
+    same = all(r["summary"] == runs["one_thread"][0]["summary"] for r in sims)
     best = {k: max(v, key=lambda r: r["realtime_factor"]) for k, v in runs.items()}
+    default = load_config()["sim"]["pipeline"]
+    best["pipelined"] = best[{"process": "processes", "thread": "threads"}.get(default, "one_thread")]
     return {"world": world, "state": state, "seed": seed, "repeat": repeat, "identical_results": same,
+            "default_mode": default, "modes_run": sorted({r["mode"] for r in sims}),
             "load_1min": [round(x, 2) for x in loads], "runs": runs, "best": best,
             "pipelined_vs_naive": best["pipelined"]["realtime_factor"] / best["naive"]["realtime_factor"]}
 
@@ -253,10 +269,13 @@ def main() -> int:
         b = r["best"]
         p, o, nv = b["pipelined"], b["one_thread"], b["naive"]
         print(f"{r['world']} ({r['state']}, seed {r['seed']}), best of {r['repeat']}, load {r['load_1min']}:")
-        print(f"  pipelined   {p['realtime_factor']:5.2f}x real time  ({p['frames']} frames, {p['sim_time_s']:.1f} s "
-              f"in {p['wall_time_s']:.2f} s; {p['wall_ms_per_frame']:.2f} ms wall, {p['cpu_ms_per_frame']:.2f} ms CPU a frame)")
-        print(f"  one thread  {o['realtime_factor']:5.2f}x real time  ({o['wall_ms_per_frame']:.2f} ms wall, "
-              f"{o['cpu_ms_per_frame']:.2f} ms CPU a frame); results identical: {r['identical_results']}")
+        for key, label in (("processes", "processes "), ("threads", "threads   "), ("one_thread", "one thread")):
+            q = b[key]
+            print(f"  {label}  {q['realtime_factor']:5.2f}x real time  ({q['frames']} frames, {q['sim_time_s']:.1f} s "
+                  f"in {q['wall_time_s']:.2f} s; {q['wall_ms_per_frame']:.2f} ms wall, {q['cpu_ms_per_frame']:.2f} ms CPU "
+                  f"a frame; ran {q['mode']})")
+        print(f"  pipelined = sim.pipeline {r['default_mode']}: {p['realtime_factor']:.2f}x; results identical in "
+              f"every mode: {r['identical_results']}")
         print(f"  naive loop  {nv['realtime_factor']:5.2f}x real time  ({nv['frames']} frames, "
               f"{nv['wall_ms_per_frame']:.2f} ms a frame: render {nv['per_frame_ms']['render']:.2f}, bare front end {nv['per_frame_ms']['bare_frontend']:.2f}, APF {nv['per_frame_ms']['apf']:.2f})")
         print(f"  pipelined / naive: {r['pipelined_vs_naive']:.2f}x")

@@ -171,7 +171,7 @@ sim:
   mocap_latency_s: 0.01    # ours
   reach_tolerance_m: 0.5   # ours: reached_goal needs the mission complete AND the true final distance within this
   stop_on_stall: false     # ours: end a run at the first STALLED event (off: some stalls are hesitations the vehicle escapes; runs then end at the timeout)
-  pipeline: true           # ours: render and front end on worker threads, frame k+1 while the loop steps frame k (identical results; false = all on one thread)
+  pipeline: process        # ours: frame k+1 rendered and processed while the loop steps frame k, identical results: process = render and front end in child processes (off the GIL; the fastest measured, bench/bench_sim.py) | thread = on worker threads (true) | off = all on one thread (false); trials in worker processes always run in line
 
 sim_camera:
   rate_hz: 0.0             # ours: capture rate of the simulated camera; 0 = camera.rate_hz (paper: 30 Hz)

@@ -230,6 +230,7 @@ RULES: dict[str, tuple] = {
     "sim.mocap_noise_m": ("range", 0.0, 1.0),
     "sim.mocap_latency_s": ("range", 0.0, 10.0),
     "sim.reach_tolerance_m": ("range", 0.0, 100.0),
+    "sim.pipeline": ("choice", {"process", "thread", "off"}),
     "navigation.planner": ("choice", {"texture", "off"}),
     "navigation.texture_map.resolution_m": ("range", 0.05, 5.0),
     "navigation.texture_map.margin_m": ("range", 0.0, 100.0),
@@ -252,6 +253,9 @@ RULES: dict[str, tuple] = {
     "navigation.route.detour_frac": ("range", 0.0, 100.0),
 }
 
+# Choice keys that also take a YAML boolean (YAML reads a bare `off` as false): what it means.
+BOOL_SPELLINGS = {"sim.pipeline": {False: "off", True: "thread"}}
+
 # Keys holding file paths: resolved relative to the file that set them.
 PATH_KEYS = {"camera.calibration"}
 
@@ -273,6 +277,8 @@ def _type_name(value: Any) -> str:
 
 
 def _check_value(file: Path, key: str, default: Any, value: Any) -> Any:
+    if key in BOOL_SPELLINGS and isinstance(value, bool):
+        value = BOOL_SPELLINGS[key][value]
     if isinstance(default, bool):
         ok = isinstance(value, bool)
     elif isinstance(default, float):

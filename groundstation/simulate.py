@@ -13,14 +13,20 @@ Per physics step of `dt_s` (simulated time t):
   loop    `step(t, frame, ...)` for each delivered frame, or with no frame once a camera
           period has passed without one (so watchdogs see a dead camera);
   vehicle the record's command (hover setpoint; None = motors off), then `step(dt_s)`.
-Pipelined (`SimSettings.pipeline`, `sim.pipeline`): the camera renders each capture on a worker
-thread and two more run the front end on it as soon as it is rendered (one detects its
-corners, the other tracks the previous frame's into it), so frame k+1 is rendered and
-processed while this thread steps the physics and the rest of the loop for frame k. Nothing waits on a result before the loop needs it: a frame is delivered
-~150 ms (4-5 frames) after its capture, and the front end of frame k+1 needs only frame k's
-(`PipelinedTracker`). OpenCV releases the GIL, so the threads use both cores. The results are
-bit-identical to a run without it: every random draw and every front-end call happens in the
-same order, one thread each.
+Pipelined (`SimSettings.pipeline`, `sim.pipeline`): nothing waits on a result before the loop
+needs it: a frame is delivered ~150 ms (4-5 frames) after its capture, and the front end of frame
+k+1 needs only the frames before it; so frame k+1 is rendered and processed while this thread
+steps the physics and the rest of the loop for frame k.
+- `process` (the default): the camera renders in a child process and the front end runs in
+  another (groundstation/sim_pipeline.py: forked, frames through shared memory), off this
+  process's GIL. Where children cannot be had (no fork; a daemonic worker) it falls back to
+  `thread`, saying so in `SimResult.pipeline_note`.
+- `thread`: the camera renders on a worker thread and two more run the front end (one detects
+  the frame's corners, the other tracks the previous frame's into it: `PipelinedTracker`);
+  OpenCV releases the GIL, the Python parts contend for it.
+- `off`: everything in line on this thread.
+The results are bit-identical whatever the mode: every random draw and every front-end call
+happens in the same order, one thread or process each. `SimResult.pipeline` says which ran.
 
 A run ends when the supervisor leaves the air (mission complete -> LANDING, watchdog,
 abort), at the first STALLED event when `stop_on_stall` (off by default: a stall can be a
@@ -31,6 +37,7 @@ below, e.g. `drivers.sim` objects built by `groundstation sim`.
 """
 from __future__ import annotations
 
+import logging
 import math
 import sys
 import threading
@@ -47,6 +54,7 @@ from groundstation.loop import ClosedLoop
 from groundstation.odometry import LOST, TRACKED
 from groundstation.rotations import quat_from_matrix
 from groundstation.records import LoopRecord
+from groundstation.sim_pipeline import ProcessPipeline, process_unavailable
 from groundstation.supervisor import AIRBORNE, FLYING, STALLED
 from groundstation.timebuffer import PoseBuffer
 
@@ -82,10 +90,12 @@ class SimSettings:
     stop_on_stall: bool = False        # ours
     camera_period_s: float = 1 / 30    # a frame-less loop step after this long without a frame
     seed: int = 0
-    pipeline: bool = True              # ours: render and front end on worker threads (same results)
+    pipeline: str = "process"          # ours: process | thread | off (same results; True = thread, False = off)
 
 
 TRUE_HISTORY_S = 0.5      # the camera asks for the pose at capture times up to an exposure back
+PIPELINE_MODES = ("process", "thread", "off")
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -94,6 +104,18 @@ class SimResult:
     rows: list[dict] = field(default_factory=list)      # one per loop step with a frame
     path_xy_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))   # true, per frame
     lost: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))       # per frame
+    pipeline: str = "off"              # the pipeline mode that ran (module docstring)
+    pipeline_note: str = ""            # why it is not the one asked for, if it is not
+
+
+def pipeline_mode(value) -> str:
+    """`sim.pipeline` as one of PIPELINE_MODES (the booleans of older configurations: True =
+    thread, False = off; YAML reads a bare `off` as False)."""
+    if isinstance(value, bool):
+        return "thread" if value else "off"
+    if value not in PIPELINE_MODES:
+        raise ValueError(f"sim.pipeline: expected one of {', '.join(PIPELINE_MODES)}, got {value!r}")
+    return value
 
 
 def pose_of(state) -> Pose:
@@ -265,13 +287,29 @@ def run_simulation(loop: ClosedLoop, vehicle: SimVehicleLike, camera: SimCameraL
     history = PoseBuffer(TRUE_HISTORY_S)          # the true pose, for captures between physics steps
     truth = truth or TruePose(vehicle)
     tracker = loop.tracker
-    piped = None
-    if settings.pipeline and hasattr(camera, "start_pipeline"):
+    piped = procs = None
+    mode, used, note = pipeline_mode(settings.pipeline), "off", ""
+    if mode == "process" and hasattr(camera, "start_process_pipeline"):
+        note = process_unavailable() or ""
+        if note:
+            note = f"process pipeline unavailable ({note}): threads"
+            log.info("simulation: %s", note)
+            mode = "thread"
+        else:
+            procs = ProcessPipeline(tracker, camera.frame_nbytes)
+            try:
+                camera.start_process_pipeline(procs)
+            except BaseException:
+                procs.close()
+                raise
+            loop.tracker, used = procs.tracker_proxy, "process"
+    if mode == "thread" and hasattr(camera, "start_pipeline"):
         piped = PipelinedTracker(tracker)
         switch = sys.getswitchinterval()
         sys.setswitchinterval(min(switch, PIPELINE_SWITCH_INTERVAL_S))
-        loop.tracker = piped
+        loop.tracker, used = piped, "thread"
         camera.start_pipeline(piped.submit)
+    failed = True
     try:
         while True:
             st = vehicle.state
@@ -309,7 +347,14 @@ def run_simulation(loop: ClosedLoop, vehicle: SimVehicleLike, camera: SimCameraL
             xy = np.asarray(vehicle.state.position_m[:2], float)
             path_len += float(np.hypot(*(xy - prev_xy)))
             prev_xy = xy
+        failed = False
     finally:
+        if procs is not None:
+            try:
+                camera.stop_pipeline(abort=failed)
+            finally:
+                procs.close()
+                loop.tracker = tracker      # it saw no frame here: the state stayed in the child
         if piped is not None:
             camera.stop_pipeline()
             piped.close()
@@ -348,7 +393,7 @@ def run_simulation(loop: ClosedLoop, vehicle: SimVehicleLike, camera: SimCameraL
         "state_source": loop.state_source,
         "seed": settings.seed,
     }
-    return SimResult(summary, rows, np.array(path).reshape(-1, 2), np.array(lost, bool))
+    return SimResult(summary, rows, np.array(path).reshape(-1, 2), np.array(lost, bool), used, note)
 
 
 NUMERIC_KEYS = ("path_length_m", "straight_length_m", "path_overhead_frac", "tracked_fraction", "frames",

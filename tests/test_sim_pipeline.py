@@ -1,5 +1,11 @@
-"""The pipelined batch simulator (render and front end on worker threads) gives the very same
-frames, summary and trajectory as everything on one thread, for a seed, faults included."""
+"""The pipelined batch simulator (render and front end on worker threads, or in child
+processes) gives the very same frames, summary and trajectory as everything on one thread, for
+a seed, faults included; its children never outlive a run, whatever way it ends."""
+import json
+import multiprocessing as mp
+import os
+import signal
+
 import numpy as np
 import pytest
 
@@ -10,6 +16,10 @@ from groundstation.camera_model import CameraModel
 from groundstation.cli._runs import Scenario, run_one
 from groundstation.config import DEFAULTS_PATH, load_config
 from groundstation.interfaces import Pose
+from groundstation.cli import main
+from groundstation.cli._runs import run_in_worker
+from groundstation.config import ConfigError
+from groundstation.sim_pipeline import PipelineError, ProcessPipeline
 from groundstation.simulate import PipelinedTracker
 from groundstation.timebuffer import PoseBuffer
 from groundstation.vision import FeatureTracker
@@ -27,20 +37,31 @@ def tex_world():
     return World("tex", None, f, 0.005, (-3.0, -3.0), (0.0, 0.0, 0.0))
 
 
-def polled(pipelined: bool, seconds=1.6, seed=4):
+def polled(pipelined, seconds=1.6, seed=4, after_s=0.0):
     """Frames of a camera polled like the batch runner (moving along +x), and those its
-    on_frame hook saw."""
+    on_frame hook saw. `pipelined`: False, True (a render thread) or "process" (a render child
+    feeding a front-end child); `after_s`: polled on in line that long after the pipeline stops."""
     cam = SimCamera(tex_world(), CAM, SimCameraParams(faults=FAULTS), seed=seed)
-    seen = []
-    if pipelined:
+    seen, procs = [], None
+    if pipelined == "process":
+        procs = ProcessPipeline(FeatureTracker.from_config(load_config(), CAM), cam.frame_nbytes)
+        cam.start_process_pipeline(procs)
+    elif pipelined:
         cam.start_pipeline(seen.append)
     hist, out, t = PoseBuffer(), [], 0.0
     hist.add(Pose(0.0, np.array([0.0, 0.0, 1.0])))
-    while t < seconds:
-        t = round(t + 0.005, 9)
-        hist.add(Pose(t, np.array([0.3 * t, 0.0, 1.0])))
-        out += cam.poll(t, hist.attitude_position_at)
-    cam.stop_pipeline()
+    try:
+        while t < seconds + after_s:
+            if t >= seconds and pipelined:
+                cam.stop_pipeline()
+                pipelined = False
+            t = round(t + 0.005, 9)
+            hist.add(Pose(t, np.array([0.3 * t, 0.0, 1.0])))
+            out += cam.poll(t, hist.attitude_position_at)
+        cam.stop_pipeline()
+    finally:
+        if procs is not None:
+            procs.close()
     return out, seen
 
 
@@ -75,22 +96,106 @@ def test_pipelined_tracker_matches_in_line_processing_and_refuses_frames_out_of_
         piped.close()
 
 
-@pytest.mark.parametrize("state", ["mocap", "vo"])
-def test_summary_and_trajectory_are_identical_with_pipelining_on_and_off(tmp_path, state):
+def test_camera_rendering_in_a_child_process_gives_the_same_frames_and_continues_in_line_where_it_stopped():
+    plain, _ = polled(False, seconds=1.2, after_s=0.6)
+    piped, _ = polled("process", seconds=1.2, after_s=0.6)
+    assert len(plain) == len(piped) > 40
+    assert [(f.seq, f.t_s) for f in plain] == [(f.seq, f.t_s) for f in piped]
+    # bit for bit, faults (dropout, repeat, snow, interference) included, before and after the
+    # stop: the child handed its noise and link state back
+    assert all(np.array_equal(a.image, b.image) for a, b in zip(plain, piped))
+    assert not mp.active_children()
+
+
+def short_mission(tmp_path, timeout_s=4.0):
     mission = tmp_path / "m.yaml"
     mission.write_text("name: short\naltitude_m: 1.0\nspeed_mps: 0.4\narrival_radius_m: 0.15\n"
-                       "waypoints: [[6.5, 1.8]]\ntimeout_s: 4.0\n")
-    runs = {}
-    for pipeline in (False, True):
-        cfg = load_config()
-        cfg["sim"]["pipeline"] = pipeline
-        cfg["sim_camera"]["faults"]["dropout"] = [[1.0, 1.3, 0.5]]
-        cfg["sim_camera"]["faults"]["frozen"] = [[2.0, 2.3, 0.5]]
-        result, _, _ = run_one(Scenario(cfg, WORLD, str(mission), state), 3)
-        runs[pipeline] = result
-    a, b = runs[False], runs[True]
+                       f"waypoints: [[6.5, 1.8]]\ntimeout_s: {timeout_s}\n")
+    return str(mission)
+
+
+def faulty_config(pipeline):
+    cfg = load_config()
+    cfg["sim"]["pipeline"] = pipeline
+    cfg["sim_camera"]["faults"]["dropout"] = [[1.0, 1.3, 0.5]]
+    cfg["sim_camera"]["faults"]["frozen"] = [[2.0, 2.3, 0.5]]
+    return cfg
+
+
+@pytest.mark.parametrize("state", ["mocap", "vo"])
+def test_summary_and_trajectory_are_identical_in_processes_threads_and_in_line(tmp_path, state):
+    shm_before = set(os.listdir("/dev/shm"))
+    runs = {mode: run_one(Scenario(faulty_config(mode), WORLD, short_mission(tmp_path), state), 3)[0]
+            for mode in ("off", "thread", "process")}
+    a = runs["off"]
     assert a.summary["frames"] > 90
-    assert {k: v for k, v in a.summary.items() if k not in WALL_CLOCK} == \
-        {k: v for k, v in b.summary.items() if k not in WALL_CLOCK}
-    assert a.rows == b.rows
-    assert np.array_equal(a.path_xy_m, b.path_xy_m) and np.array_equal(a.lost, b.lost)
+    for mode, b in runs.items():
+        assert b.pipeline == mode and b.pipeline_note == ""
+        assert {k: v for k, v in a.summary.items() if k not in WALL_CLOCK} == \
+            {k: v for k, v in b.summary.items() if k not in WALL_CLOCK}
+        assert a.rows == b.rows
+        assert np.array_equal(a.path_xy_m, b.path_xy_m) and np.array_equal(a.lost, b.lost)
+    # nothing left behind: no child process, nothing in /dev/shm
+    assert not mp.active_children()
+    assert set(os.listdir("/dev/shm")) <= shm_before
+
+
+def test_the_cli_says_which_pipeline_ran_and_a_yaml_off_means_in_line(tmp_path):
+    out = tmp_path / "run"
+    assert main(["sim", "--world", WORLD, "--mission", short_mission(tmp_path, 1.0), "--out", str(out)]) == 0
+    assert json.loads((out / "summary.json").read_text())["pipeline"] == "process"      # the default
+    user = tmp_path / "user.yaml"
+    user.write_text("sim:\n  pipeline: off\n")               # YAML reads a bare off as false
+    assert load_config(user)["sim"]["pipeline"] == "off"
+    assert main(["sim", "--world", WORLD, "--mission", short_mission(tmp_path, 1.0), "--out", str(out),
+                 "--config", str(user)]) == 0
+    assert json.loads((out / "summary.json").read_text())["pipeline"] == "off"
+    user.write_text("sim:\n  pipeline: fast\n")
+    with pytest.raises(ConfigError, match=r"user.yaml: sim.pipeline: expected one of off, process, thread"):
+        load_config(user)
+
+
+def _pipeline_in_daemon(args):
+    sc, seed = args
+    r = run_one(sc, seed)[0]
+    return r.pipeline, r.pipeline_note
+
+
+def test_workers_run_in_line_and_a_daemonic_process_falls_back_to_threads(tmp_path):
+    sc = Scenario(load_config(), WORLD, short_mission(tmp_path, 1.0), "mocap")
+    r = run_in_worker(sc, 0)
+    assert r.pipeline == "off" and "worker" in r.pipeline_note
+    with mp.get_context("fork").Pool(1) as pool:          # pool workers are daemonic: no children
+        mode, note = pool.map(_pipeline_in_daemon, [(sc, 0)])[0]
+    assert mode == "thread" and "daemonic" in note
+    assert run_one(sc, 0)[0].pipeline == "process"      # and here, where children are possible
+
+
+class Killer:
+    """An observer that kills one of the pipeline's children (or interrupts) at frame 30."""
+
+    def __init__(self, what):
+        self.what, self.n = what, 0
+
+    def observe(self, rec):
+        self.n += rec.frontend is not None
+        if self.n == 30:
+            if self.what == "interrupt":
+                raise KeyboardInterrupt
+            child = next(p for p in mp.active_children() if p.name == self.what)
+            os.kill(child.pid, signal.SIGKILL)
+
+    def close(self):
+        pass
+
+
+@pytest.mark.parametrize("what, error", [("sim-frontend", PipelineError), ("sim-render", PipelineError),
+                                         ("interrupt", KeyboardInterrupt)])
+def test_a_dead_child_or_ctrl_c_ends_the_run_with_one_error_and_no_child_left(tmp_path, what, error):
+    sc = Scenario(faulty_config("process"), WORLD, short_mission(tmp_path), "mocap")
+    with pytest.raises(error) as exc:
+        run_one(sc, 3, (Killer(what),))
+    if error is PipelineError:
+        role = "front-end" if what == "sim-frontend" else "render"
+        assert str(exc.value) == f"simulation pipeline: the {role} process died (exit code -9)"
+    assert not mp.active_children()

@@ -186,6 +186,7 @@ class SimCamera:
         self._last_image: np.ndarray | None = None      # the frame delivered last (for repeats)
         self._have_image = False                         # a frame was made (a repeat is possible)
         self._pool: ThreadPoolExecutor | None = None     # render worker while pipelined
+        self._proc = None                                # render child (RenderProcess) while process-pipelined
         self._on_frame: Callable[[Frame], None] | None = None
 
     # ---- geometry ------------------------------------------------------------------------
@@ -405,8 +406,8 @@ class SimCamera:
         c = self._plan(t_s)
         if c is None:
             return None
-        if self._pool is not None:
-            fut = self._pool.submit(self._produce, c, R_world_from_body, position_m, exposure_start)
+        if self._pool is not None or self._proc is not None:
+            fut = self._submit(c, R_world_from_body, position_m, exposure_start)
             self._queue.append((c.t_deliver_s, fut))
             return fut.result()
         frame = self._produce(c, R_world_from_body, position_m, exposure_start)
@@ -414,6 +415,43 @@ class SimCamera:
         return frame
 
     # ---- pipelining ------------------------------------------------------------------------
+    def _submit(self, c: _Capture, R: np.ndarray, p: np.ndarray, start) -> Future:
+        """Hand a planned capture to the render worker (thread or child process): a future Frame."""
+        if self._proc is not None:
+            return self._proc.submit(c, R, p, start)
+        return self._pool.submit(self._produce, c, R, p, start)
+
+    @property
+    def frame_nbytes(self) -> int:
+        """Bytes of one delivered frame (grey, or BGR with `color`)."""
+        w, h = self._size
+        return w * h * (3 if self.params.color else 1)
+
+    def render_state(self) -> dict:
+        """What rendering advances (noise and link generators, the picture a repeat shows,
+        `last_truth`): a render child hands it back (`set_render_state`) when it stops."""
+        link = self._link              # its generator and its faults' state (analog.py)
+        return {"noise": self._noise_rng.bit_generator.state, "link": link._rng.bit_generator.state,
+                "link_state": link._state, "last_image": self._last_image, "last_truth": self.last_truth}
+
+    def set_render_state(self, state: dict) -> None:
+        self._noise_rng.bit_generator.state = state["noise"]
+        self._link._rng.bit_generator.state = state["link"]
+        self._link._state = state["link_state"]
+        self._last_image, self.last_truth = state["last_image"], state["last_truth"]
+
+    def start_process_pipeline(self, pipeline) -> None:
+        """Render in a child process from now on (drivers/sim/render_process.py), feeding
+        `pipeline` (a groundstation.sim_pipeline.ProcessPipeline: its frame ring and its
+        front-end child): `poll` plans each capture here and ships its pose; `deliverable`
+        waits for a frame only when it is due. Bit-identical to rendering in line: the child is
+        a fork of this camera and draws in capture order; `stop_pipeline` takes its state back."""
+        from drivers.sim.render_process import RenderProcess
+
+        if self._pool is not None or self._proc is not None:
+            raise RuntimeError("SimCamera: a pipeline is already running")
+        self._proc = RenderProcess(self, pipeline)
+
     def start_pipeline(self, on_frame: Callable[[Frame], None] | None = None) -> None:
         """Render on one worker thread from now on: `poll` plans each capture (its random draws,
         in order) and hands the picture to the worker, which renders frame k+1 while the caller
@@ -427,12 +465,22 @@ class SimCamera:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-camera")
         self._on_frame = on_frame
 
-    def stop_pipeline(self) -> None:
-        """Back to rendering on the caller's thread; frames already planned are finished first."""
+    def stop_pipeline(self, abort: bool = False) -> None:
+        """Back to rendering on the caller's thread; frames already planned are finished first
+        (the render child's state taken back). `abort` (a failed run, with a render child): the
+        frames in flight are dropped and the camera is not to be used again."""
         pool, self._pool = self._pool, None
         if pool is not None:
             pool.shutdown(wait=True)
             self._queue = deque((t, item.result() if isinstance(item, Future) else item) for t, item in self._queue)
+        proc, self._proc = self._proc, None
+        if proc is not None:
+            if abort:
+                proc.stop()
+                self._queue.clear()
+            else:
+                self._queue = deque((t, item if isinstance(item, Frame) else item.result()) for t, item in self._queue)
+                self.set_render_state(proc.state_or_raise())
         self._on_frame = None
 
     def deliverable(self, t_s: float) -> list[Frame]:
@@ -440,7 +488,7 @@ class SimCamera:
         out = []
         while self._queue and self._queue[0][0] <= t_s + 1e-9:
             item = self._queue.popleft()[1]
-            out.append(item.result() if isinstance(item, Future) else item)
+            out.append(item if isinstance(item, Frame) else item.result())
         return out
 
     def poll(self, t_s: float, state_at: StateAt) -> list[Frame]:
@@ -451,12 +499,12 @@ class SimCamera:
             R, p = state_at(t_cap)
             start = state_at(t_cap - self.params.exposure_s) if self.params.exposure_s > 0 else None
             self._seq = self._k
-            if self._pool is None:
+            if self._pool is None and self._proc is None:
                 self.capture(t_cap, R, p, start)
             else:
                 c = self._plan(t_cap)
                 if c is not None:
-                    self._queue.append((c.t_deliver_s, self._pool.submit(self._produce, c, R, p, start)))
+                    self._queue.append((c.t_deliver_s, self._submit(c, R, p, start)))
             self._k += 1
         return self.deliverable(t_s)
 

@@ -11,6 +11,12 @@ discovered as a subcommand. It imports no subcommand module, so no circle can fo
     results = run_trials(scenario, seeds, jobs)                  # seed order, whatever jobs is
     results = run_trials(scenario, seeds, cluster="tcp://host:8786")   # on a Dask scheduler
     summary = write_outputs(out_dir, results, world, mission, cfg, title)
+
+The simulator's pipeline (`sim.pipeline`, groundstation/simulate.py): as configured in this
+process (`process` by default: render and front end in child processes); in a worker process
+of trials, studies and sweeps (local pool or Dask), where every core already runs a trial,
+always in line (`off`: children would only contend, and a daemonic worker cannot have any).
+`SimResult.pipeline` and summary.json's `pipeline` say what ran.
 """
 from __future__ import annotations
 
@@ -50,8 +56,8 @@ def load_scenario(world_path: str, mission_path: str):
     return world, mission
 
 
-def run_one(sc: Scenario, seed: int, observers=()):
-    """One seeded run; returns (SimResult, world, mission)."""
+def run_one(sc: Scenario, seed: int, observers=(), pipeline: str | bool | None = None):
+    """One seeded run; returns (SimResult, world, mission). `pipeline` overrides `sim.pipeline`."""
     from drivers.camera_info import camera_model_from_config
     from drivers.sim.camera import SimCamera, SimCameraParams
     from drivers.sim.mocap import SimMocap
@@ -86,7 +92,7 @@ def run_one(sc: Scenario, seed: int, observers=()):
                            vehicle_rate_hz=sim["vehicle_rate_hz"], height_noise_m=sim["height_noise_m"],
                            reach_tolerance_m=sim["reach_tolerance_m"], stop_on_stall=sim["stop_on_stall"],
                            camera_period_s=1.0 / camera.params.rate_hz, seed=seed,
-                           pipeline=sim["pipeline"])
+                           pipeline=sim["pipeline"] if pipeline is None else pipeline)
     try:
         result = run_simulation(loop, vehicle, camera, mocap, settings, (x, y), truth=truth)
     finally:
@@ -97,10 +103,15 @@ def run_one(sc: Scenario, seed: int, observers=()):
 
 
 def run_in_worker(sc: Scenario, seed: int):
-    """`run_one` in a worker process (one OpenCV thread: one process per core); the result only."""
+    """`run_one` in a worker process (one OpenCV thread, in line: one process per core); the
+    result only."""
     import cv2
+
+    from groundstation.simulate import pipeline_mode
     cv2.setNumThreads(1)             # OpenCV's own threads only contend with the other processes
-    result, _, _ = run_one(sc, seed)
+    result, _, _ = run_one(sc, seed, pipeline="off")
+    if result.pipeline != pipeline_mode(sc.cfg["sim"]["pipeline"]):
+        result.pipeline_note = "in line in a worker process (every core runs a trial)"
     return result
 
 
@@ -161,6 +172,11 @@ def write_outputs(out: Path, results, world, mission, cfg: dict, title: str) -> 
     summaries = [r.summary for r in results]
     summary = dict(summaries[0]) if len(results) == 1 else aggregate(summaries)
     summary.update({"world": str(world.path), "mission": str(mission.name), "title": title})
+    modes = [getattr(r, "pipeline", "off") for r in results]
+    summary["pipeline"] = modes[0] if len(set(modes)) == 1 else modes      # what ran (module docstring)
+    notes = sorted({getattr(r, "pipeline_note", "") for r in results} - {""})
+    if notes:
+        summary["pipeline_note"] = "; ".join(notes)
     (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2) + "\n")
     with open(out / "trajectory.csv", "w", newline="") as f:
         keys = ["trial", "seed"] + list(results[0].rows[0].keys()) if results[0].rows else ["trial", "seed"]

@@ -1,0 +1,286 @@
+"""The batch simulator's process pipeline: render and front end in child processes, off the GIL.
+
+    parent (this process)           render child (drivers/sim/render_process.py)   front-end child (here)
+    physics, mocap, the loop  --->  SimCamera._produce: render, noise, link  --->  FeatureTracker.process
+    (plans each capture: seq,       into a slot of the frame ring                  on the slot's image, in
+     latency, faults)          <--------------------------------------------------- capture order
+                                    (seq, slot, FrontendResult): the parent copies the image, frees the slot
+
+Why it is exact: a frame is captured (its pose known) ~150 ms (4-5 frames) before it is
+delivered, and its front end needs only the frames before it. So the parent plans capture k
+(every random draw of the plan stays on its thread, in order), ships the pose to the render
+child and flies on; the render child draws the noise and link from the camera's generators
+(forked with it: the streams continue where the parent's stood) in capture order; the
+front-end child runs the loop's own `FeatureTracker` (forked with it) on every frame in
+capture order. When the loop steps a delivered frame, `ProcessTracker.process` hands it the
+result the child computed: the very calls of a run on one thread, so the results are
+bit-identical (tests/test_sim_pipeline.py).
+
+Frames travel through `FrameRing`: anonymous shared memory (`mmap(-1)`, MAP_SHARED) made
+before the fork and inherited by the children, so there is no name in /dev/shm to unlink or to
+leak, whatever way a process ends; only poses, slot numbers and front-end results go through
+pipes. A slot is free again once the parent has copied its image (the record and the viewer
+may keep it); the front-end child copies it first too (the tracker keeps the previous frame).
+
+Lifetime: children are forked (`fork`: the world, up to ~500 MB, is shared copy-on-write, never
+pickled), daemonic, ignore SIGINT (Ctrl-C is the parent's: it stops them), die with the parent
+(PR_SET_PDEATHSIG), and every wait of the parent is bounded: a child that dies or stops answering
+gives one `PipelineError` naming it, never a hang. `close()` stops them (stop message, join with a
+timeout, then terminate, then kill) on every path.
+
+Not available (`process_unavailable`): without `fork` (not Linux), in a daemonic process (a
+multiprocessing or Dask worker cannot have children); the caller falls back to threads.
+"""
+from __future__ import annotations
+
+import ctypes
+import mmap
+import multiprocessing as mp
+import os
+import signal
+import time
+import traceback
+from collections import deque
+from typing import Callable
+
+import numpy as np
+
+WAIT_S = 60.0               # ours: a frame takes milliseconds; a minute without one is a hung child
+POLL_S = 0.25               # ours: how often a wait checks that the children are alive
+STOP_S = 5.0                # ours: a child's time to finish after the stop message
+DEFAULT_SLOTS = 12          # ours: > the captures in flight (latency 150 ms = ~5 frames) plus render-ahead
+PR_SET_PDEATHSIG = 1        # linux/prctl.h
+
+
+class PipelineError(RuntimeError):
+    """A child of the pipeline died, failed or stopped answering (one line: which and why)."""
+
+
+def process_unavailable() -> str | None:
+    """Why child processes cannot be used here (None: they can)."""
+    if "fork" not in mp.get_all_start_methods():
+        return "no fork on this platform"
+    if mp.current_process().daemon:
+        return "in a daemonic worker process"
+    return None
+
+
+class FrameRing:
+    """`n_slots` preallocated frames of up to `slot_bytes` each in anonymous shared memory.
+    Made before the children are forked (they inherit the mapping); freed with the last process."""
+
+    def __init__(self, n_slots: int, slot_bytes: int):
+        self.n_slots, self.slot_bytes = int(n_slots), int(slot_bytes)
+        self._mem = mmap.mmap(-1, self.n_slots * self.slot_bytes)      # MAP_SHARED | MAP_ANONYMOUS
+        self._free = deque(range(self.n_slots))
+
+    def array(self, slot: int, shape: tuple[int, ...]) -> np.ndarray:
+        """The slot's bytes as a uint8 array of `shape` (a view: copy it to keep it)."""
+        n = int(np.prod(shape))
+        if n > self.slot_bytes:
+            raise ValueError(f"frame of {n} bytes does not fit a slot of {self.slot_bytes}")
+        return np.frombuffer(self._mem, np.uint8, n, slot * self.slot_bytes).reshape(shape)
+
+    def acquire(self) -> int | None:
+        return self._free.popleft() if self._free else None
+
+    def release(self, slot: int) -> None:
+        self._free.append(slot)
+
+    def close(self) -> None:
+        try:
+            self._mem.close()
+        except BufferError:         # a view still exported: the mapping goes with the process
+            pass
+
+
+def _die_with_parent() -> None:
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    except (OSError, AttributeError):
+        pass
+
+
+def _child_entry(target: Callable, args: tuple, parent_pid: int) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)        # Ctrl-C is the parent's; it stops us
+    _die_with_parent()
+    if os.getppid() != parent_pid:                       # the parent died before prctl took effect
+        os._exit(1)
+    target(*args)
+
+
+def start_child(name: str, target: Callable, args: tuple) -> mp.process.BaseProcess:
+    """Fork a daemonic child running `target(*args)` (see the module docstring). The child
+    gets one OpenCV thread (one process per stage: OpenCV's own pool would only contend), set
+    here before the fork: OpenCV's pool cannot be reconfigured in a forked child (it waits for
+    the parent's pool threads, which a fork does not copy: measured, a hang)."""
+    import cv2
+
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        proc = mp.get_context("fork").Process(target=_child_entry, args=(target, args, os.getpid()),
+                                              name=name, daemon=True)
+        proc.start()
+    finally:
+        cv2.setNumThreads(threads)
+    return proc
+
+
+def error_message(exc: BaseException) -> str:
+    """The last line of a child's traceback, to send up the chain."""
+    return "".join(traceback.format_exception_only(type(exc), exc)).strip().splitlines()[-1]
+
+
+# ---- the front-end child -----------------------------------------------------------------------
+def _frontend_main(tracker, ring: FrameRing, conn_in, conn_out) -> None:
+    """Every rendered frame, in capture order: the loop's `tracker.process(image, t_s)`."""
+    while True:
+        if not conn_in.poll(WAIT_S):
+            conn_out.send(("error", None, "the front end got no frame for a minute"))
+            return
+        msg = conn_in.recv()
+        kind = msg[0]
+        if kind != "frame":
+            conn_out.send(msg)                           # "stop" or a render "error": pass it on
+            return
+        _, seq, slot, shape, t_s, extra = msg
+        try:
+            image = ring.array(slot, shape).copy()       # the tracker keeps it past the slot's life
+            result = tracker.process(image, t_s)
+        except Exception as exc:                         # noqa: BLE001 - reported to the parent
+            conn_out.send(("error", seq, f"front end: {error_message(exc)}"))
+            return
+        conn_out.send(("frame", seq, slot, shape, t_s, extra, result))
+
+
+class ProcessPipeline:
+    """Parent side: the frame ring, the front-end child, the render child the camera adds
+    (`add_child`), and the results on their way back (`fetch`)."""
+
+    def __init__(self, tracker, slot_bytes: int, n_slots: int = DEFAULT_SLOTS, wait_s: float = WAIT_S):
+        self.tracker_proxy = ProcessTracker(tracker)
+        self.ring = FrameRing(n_slots, slot_bytes)
+        self.wait_s = wait_s
+        ctx = mp.get_context("fork")
+        self.frontend_in, self.render_out = ctx.Pipe(duplex=False)     # render child -> front end
+        self._results, fe_out = ctx.Pipe(duplex=False)                 # front end -> parent
+        self._children: list[tuple[str, mp.process.BaseProcess]] = []
+        self._done: dict[int, tuple] = {}
+        self._closed = False
+        self.add_child("front-end", start_child("sim-frontend", _frontend_main,
+                                                (tracker, self.ring, self.frontend_in, fe_out)))
+        fe_out.close()                                   # the child's end
+
+    def add_child(self, role: str, proc) -> None:
+        self._children.append((role, proc))
+
+    def check_children(self) -> None:
+        for role, proc in self._children:
+            if proc.exitcode is not None:
+                raise PipelineError(f"simulation pipeline: the {role} process died (exit code {proc.exitcode})")
+
+    def broken(self, role: str):
+        """A pipe to the `role` child broke: raise the error naming the child that died (its exit
+        status may take a moment to arrive)."""
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline and all(p.exitcode is None for _, p in self._children):
+            time.sleep(0.01)
+        self.check_children()
+        raise PipelineError(f"simulation pipeline: the pipe to the {role} process broke")
+
+    def _receive(self) -> None:
+        """Wait (bounded) for the next front-end result; copy its image and free its slot."""
+        deadline = time.monotonic() + self.wait_s
+        while not self._results.poll(POLL_S):
+            self.check_children()
+            if time.monotonic() > deadline:
+                raise PipelineError(f"simulation pipeline: no frame from the children for {self.wait_s:.0f} s")
+        try:
+            msg = self._results.recv()
+        except EOFError:
+            self.broken("front-end")
+        if msg[0] != "frame":
+            raise PipelineError(f"simulation pipeline: {msg[2] if msg[0] == 'error' else 'stopped unexpectedly'}")
+        _, seq, slot, shape, t_s, extra, result = msg
+        image = self.ring.array(slot, shape).copy()
+        self.ring.release(slot)
+        self._done[seq] = (image, t_s, extra, result)
+
+    def drain(self) -> None:
+        """Take every result already back (frees their slots), without waiting."""
+        while self._results.poll(0):
+            self._receive()
+
+    def acquire_slot(self) -> int:
+        """A free slot for the next capture (waits for a result when every slot is in flight)."""
+        self.drain()
+        slot = self.ring.acquire()
+        while slot is None:
+            self._receive()
+            slot = self.ring.acquire()
+        return slot
+
+    def fetch(self, seq: int) -> tuple[np.ndarray, float, object]:
+        """Frame `seq`'s (image, t_s, extra) once the front end is done with it; its result goes
+        to the tracker proxy, for the loop's `process` call on this image."""
+        while seq not in self._done:
+            self._receive()
+        image, t_s, extra, result = self._done.pop(seq)
+        self.tracker_proxy.ready(image, t_s, result)
+        return image, t_s, extra
+
+    def close(self) -> None:
+        """Stop and reap every child (bounded), on every path. The camera's render child is
+        stopped first by the camera (`stop_pipeline`); here whatever still runs is ended."""
+        if self._closed:
+            return
+        self._closed = True
+        deadline = time.monotonic() + STOP_S
+        while time.monotonic() < deadline and any(p.exitcode is None for _, p in self._children):
+            try:                                         # a child blocked on a full pipe can finish
+                while self._results.poll(0.05):
+                    self._results.recv()
+            except (EOFError, OSError):
+                time.sleep(0.05)
+            for _, proc in self._children:
+                proc.join(0)
+        for _, proc in self._children:
+            if proc.exitcode is None:
+                proc.terminate()
+                proc.join(1.0)
+            if proc.exitcode is None:
+                proc.kill()
+                proc.join(1.0)
+        for conn in (self._results, self.frontend_in, self.render_out):
+            conn.close()
+        self.ring.close()
+
+
+class ProcessTracker:
+    """Stands in for `loop.tracker` (a `vision.FeatureTracker`) during a process-pipelined run:
+    `process(image, t_s)` returns the result the front-end child computed for that frame (the
+    frames reach the loop in the order the child processed them). The real tracker's state
+    lives in the child meanwhile: a frame that did not come through the pipeline, or a reset,
+    raises (it would give other results)."""
+
+    def __init__(self, tracker):
+        self.tracker = tracker
+        self._ready: deque = deque()
+
+    def __getattr__(self, name):            # params, camera, ... of the real tracker
+        return getattr(self.tracker, name)
+
+    def ready(self, image: np.ndarray, t_s: float, result) -> None:
+        self._ready.append((image, t_s, result))
+
+    def process(self, gray: np.ndarray, t_s: float, masked_rows: np.ndarray | None = None, detected=None):
+        if not self._ready:
+            raise RuntimeError("ProcessTracker: a frame that did not come through the pipeline")
+        image, t_job, result = self._ready.popleft()
+        if image is not gray or t_job != t_s or masked_rows is not None or detected is not None:
+            raise RuntimeError("ProcessTracker: frames out of capture order")
+        return result
+
+    def reset(self) -> None:
+        raise RuntimeError("ProcessTracker: reset during a pipelined run")
