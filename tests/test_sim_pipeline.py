@@ -199,3 +199,25 @@ def test_a_dead_child_or_ctrl_c_ends_the_run_with_one_error_and_no_child_left(tm
         role = "front-end" if what == "sim-frontend" else "render"
         assert str(exc.value) == f"simulation pipeline: the {role} process died (exit code -9)"
     assert not mp.active_children()
+
+
+@pytest.mark.parametrize("sigma", [3.0, 40.0, 120.0])
+def test_the_sensor_noise_is_the_saturated_sum_of_the_seeded_gaussian_table(sigma):
+    """The noise as first written (Generator.bytes through the int16 table, cv2.add) is what
+    the faster path gives, bit for bit, frame after frame, also when the frame size leaves half
+    a 64-bit draw over (odd sizes take the plain path)."""
+    import cv2
+
+    from drivers.sim.camera import _gaussian_lut
+    for w, h in ((720, 480), (33, 7)):
+        cam = SimCamera(tex_world(), CameraModel.pinhole_from_fov(w, h, 90.0), SimCameraParams(noise_sigma=sigma),
+                        seed=11)
+        ref_rng = np.random.default_rng(np.random.SeedSequence(11).spawn(4)[0])      # the camera's noise stream
+        lut = _gaussian_lut(sigma)
+        img = (np.random.default_rng(1).random((h, w)) * 255).astype(np.uint8)
+        img[0, :5] = (0, 1, 254, 255, 128)
+        for _ in range(3):
+            u = np.frombuffer(ref_rng.bytes(h * w), np.uint8).reshape(h, w)
+            want = cv2.add(img, cv2.LUT(u, lut), dtype=cv2.CV_8U)
+            assert np.array_equal(cam._add_noise(img), want)
+        assert cam._noise_rng.bit_generator.state["state"] == ref_rng.bit_generator.state["state"]

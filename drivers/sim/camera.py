@@ -53,6 +53,7 @@ frame k, bit-identical to rendering in line (the batch simulator uses it; `stop_
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -156,6 +157,9 @@ class SimCamera:
         self._latency_rng = np.random.default_rng(latency_ss)
         self._fault_rng = np.random.default_rng(fault_ss)      # dropout / repeat draws
         self._noise_lut = _gaussian_lut(self.params.noise_sigma)
+        # the same table split by sign (see _add_noise)
+        self._noise_up = np.clip(self._noise_lut, 0, 255).astype(np.uint8)
+        self._noise_down = np.clip(-self._noise_lut.astype(np.int32), 0, 255).astype(np.uint8)
         self._size = (camera_model.width_px, camera_model.height_px)
         p = self.params
         self._link = AnalogLink(LinkParams(p.luma_bandwidth_hz, p.chroma_bandwidth_hz, p.snow_signal, p.color,
@@ -315,12 +319,26 @@ class SimCamera:
         k /= k.sum()
         return cv2.filter2D(img, -1, k, borderType=cv2.BORDER_REPLICATE)
 
+    def _uniform_bytes(self, n: int) -> np.ndarray:
+        """`n` uniform bytes of the noise stream, exactly `Generator.bytes(n)`: that is the
+        generator's 64-bit draws, low half first, little-endian, so when `n` is a whole number
+        of draws and no half draw is buffered the raw draws viewed as bytes are the same bytes
+        (and state), at a quarter of the cost (tests/test_sim_pipeline.py)."""
+        bg = self._noise_rng.bit_generator
+        if n % 8 == 0 and sys.byteorder == "little" and not bg.state.get("has_uint32", 0):
+            return bg.random_raw(n // 8).view(np.uint8)
+        return np.frombuffer(self._noise_rng.bytes(n), np.uint8)
+
     def _add_noise(self, img: np.ndarray) -> np.ndarray:
+        """img + noise, saturated to 0..255: per pixel a uniform byte through the Gaussian table.
+        Done as (img + up) - down with the table split by sign (uint8, each saturating): one of
+        the two is 0 at every pixel, so it is the saturated sum, without int16 arithmetic."""
         if self.params.noise_sigma <= 0:
             return img.copy()
         h, w = img.shape
-        u = np.frombuffer(self._noise_rng.bytes(h * w), np.uint8).reshape(h, w)
-        return cv2.add(img, cv2.LUT(u, self._noise_lut), dtype=cv2.CV_8U)
+        u = self._uniform_bytes(h * w).reshape(h, w)
+        out = cv2.add(img, cv2.LUT(u, self._noise_up))
+        return cv2.subtract(out, cv2.LUT(u, self._noise_down), dst=out)
 
     def render(self, R_world_from_body: np.ndarray, position_m: np.ndarray,
                exposure_start: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
