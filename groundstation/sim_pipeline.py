@@ -133,21 +133,45 @@ def error_message(exc: BaseException) -> str:
 
 
 # ---- the front-end child -----------------------------------------------------------------------
-def _frontend_main(tracker, ring: FrameRing, conn_in, conn_out) -> None:
-    """Every rendered frame, in capture order: the loop's `tracker.process(image, t_s)`."""
+def wait_for(conn, parent_pid: int) -> bool:
+    """A child's wait for its next message: as long as the parent lives (False: it is gone)."""
+    while not conn.poll(1.0):
+        if os.getppid() != parent_pid:
+            return False
+    return True
+
+
+class DetectHook:
+    """Runs in the render child after each picture: the frame's corners (`tracker.detect`, the
+    tracker's own detection: this copy of it sees every frame in order), handed on with the
+    frame so that the front-end child only tracks (`process(..., detected=)`, the same result).
+    That puts the detection (the biggest stage) beside the render, the lighter child. Colour
+    frames are left to the front end (it converts them first)."""
+
+    def __init__(self, tracker):
+        self.tracker = tracker
+
+    def __call__(self, image: np.ndarray):
+        return self.tracker.detect(image) if image.ndim == 2 else None
+
+
+def _frontend_main(tracker, ring: FrameRing, conn_in, conn_out, parent_pid: int) -> None:
+    """Every rendered frame, in capture order: the loop's `tracker.process(image, t_s)` (with the
+    corners the render child detected, when it did)."""
     while True:
-        if not conn_in.poll(WAIT_S):
-            conn_out.send(("error", None, "the front end got no frame for a minute"))
+        if not wait_for(conn_in, parent_pid):
             return
         msg = conn_in.recv()
-        kind = msg[0]
-        if kind != "frame":
+        if msg[0] != "frame":
             conn_out.send(msg)                           # "stop" or a render "error": pass it on
             return
-        _, seq, slot, shape, t_s, extra = msg
+        _, seq, slot, shape, t_s, extra, corners = msg
         try:
             image = ring.array(slot, shape).copy()       # the tracker keeps it past the slot's life
-            result = tracker.process(image, t_s)
+            if corners is None:
+                result = tracker.process(image, t_s)
+            else:
+                result = tracker.process(image, t_s, None, lambda: corners)
         except Exception as exc:                         # noqa: BLE001 - reported to the parent
             conn_out.send(("error", seq, f"front end: {error_message(exc)}"))
             return
@@ -158,8 +182,10 @@ class ProcessPipeline:
     """Parent side: the frame ring, the front-end child, the render child the camera adds
     (`add_child`), and the results on their way back (`fetch`)."""
 
-    def __init__(self, tracker, slot_bytes: int, n_slots: int = DEFAULT_SLOTS, wait_s: float = WAIT_S):
+    def __init__(self, tracker, slot_bytes: int, n_slots: int = DEFAULT_SLOTS, wait_s: float = WAIT_S,
+                 detect_in_render: bool = True):
         self.tracker_proxy = ProcessTracker(tracker)
+        self.render_hook = DetectHook(tracker) if detect_in_render else None
         self.ring = FrameRing(n_slots, slot_bytes)
         self.wait_s = wait_s
         ctx = mp.get_context("fork")
@@ -169,7 +195,7 @@ class ProcessPipeline:
         self._done: dict[int, tuple] = {}
         self._closed = False
         self.add_child("front-end", start_child("sim-frontend", _frontend_main,
-                                                (tracker, self.ring, self.frontend_in, fe_out)))
+                                                (tracker, self.ring, self.frontend_in, fe_out, os.getpid())))
         fe_out.close()                                   # the child's end
 
     def add_child(self, role: str, proc) -> None:

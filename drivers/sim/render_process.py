@@ -5,7 +5,9 @@ The parent's camera plans each capture (sequence number, latency, dropout, repea
 draws, in order) and sends the plan with the pose; the child, a fork of the camera (the world
 shared copy-on-write; the noise and link generators continue where the parent's stood),
 produces the picture into a slot of the pipeline's frame ring and hands it on to the front-end
-child, in capture order: the very draws of an in-line run. On `stop` it sends the state it
+child, in capture order: the very draws of an in-line run. The pipeline's `render_hook`, if any,
+runs on each picture here and its result travels with the frame (the pipeline's detection:
+groundstation/sim_pipeline.py `DetectHook`). On `stop` it sends the state it
 advanced (generators, the last picture for repeats, `last_truth`) back, so the parent's
 camera continues exactly where the child stopped.
 
@@ -19,14 +21,13 @@ import os
 import time
 
 from groundstation.interfaces import Frame
-from groundstation.sim_pipeline import POLL_S, STOP_S, PipelineError, error_message, start_child
+from groundstation.sim_pipeline import POLL_S, STOP_S, PipelineError, error_message, start_child, wait_for
 
 
-def _render_main(camera, ring, conn, out, parent_pid: int) -> None:
+def _render_main(camera, ring, conn, out, hook, parent_pid: int) -> None:
     while True:
-        while not conn.poll(1.0):
-            if os.getppid() != parent_pid:
-                return
+        if not wait_for(conn, parent_pid):
+            return
         try:
             msg = conn.recv()
         except EOFError:
@@ -40,10 +41,11 @@ def _render_main(camera, ring, conn, out, parent_pid: int) -> None:
         try:
             frame = camera._produce(c, R, p, start)
             ring.array(slot, frame.image.shape)[...] = frame.image
+            extra = hook(frame.image) if hook is not None else None
         except Exception as exc:                         # noqa: BLE001 - reported down the chain
             out.send(("error", c.seq, f"render: {error_message(exc)}"))
             return
-        out.send(("frame", c.seq, slot, frame.image.shape, frame.t_s, camera.last_truth))
+        out.send(("frame", c.seq, slot, frame.image.shape, frame.t_s, camera.last_truth, extra))
 
 
 class Pending:
@@ -70,7 +72,8 @@ class RenderProcess:
         self.pipeline = pipeline
         self._conn, child_conn = mp.get_context("fork").Pipe(duplex=True)
         self.proc = start_child("sim-render", _render_main,
-                                (camera, pipeline.ring, child_conn, pipeline.render_out, os.getpid()))
+                                (camera, pipeline.ring, child_conn, pipeline.render_out,
+                                 getattr(pipeline, "render_hook", None), os.getpid()))
         child_conn.close()
         pipeline.add_child("render", self.proc)
         self._stopped = False
