@@ -6,8 +6,9 @@ reference loop measured in the same run, and where the time goes.
 
 Per world, in this process (no viewer; world generation outside the timing), in turn so that
 each sees the same machine load:
-- `processes`: `sim.pipeline: process` (render and front end in child processes, frames through
-  shared memory: groundstation/sim_pipeline.py);
+- `processes`: `sim.pipeline: process` (render and detection in one child process, tracking in
+  another, frames through shared memory: groundstation/sim_pipeline.py), with the CPU time of
+  each process a frame (the wall time is bound by the busiest, and by the sum over two cores);
 - `threads`: `sim.pipeline: thread` (render and front end on worker threads);
 - `one thread`: `sim.pipeline: off` (everything in line), with the per-frame stage split (front
   end and its stages, the rest of the loop step, render, physics/devices);
@@ -109,6 +110,7 @@ def sim_run(world: str, state: str, seed: int, pipeline: str) -> dict:
     n = max(1, s["frames"])
     out = {"frames": s["frames"], "sim_time_s": s["sim_time_s"], "wall_time_s": s["wall_time_s"],
            "realtime_factor": s["realtime_factor"], "cpu_ms_per_frame": cpu * 1e3 / n, "mode": result.pipeline,
+           "cpu_ms_per_frame_by_process": {k[:-2]: v * 1e3 / n for k, v in result.cpu_s.items()},
            "wall_ms_per_frame": s["wall_time_s"] * 1e3 / n, "reached_goal": s["reached_goal"],
            "summary": {k: v for k, v in s.items() if k not in ("wall_time_s", "realtime_factor")}}
     if not pipeline:
@@ -274,6 +276,10 @@ def main() -> int:
             print(f"  {label}  {q['realtime_factor']:5.2f}x real time  ({q['frames']} frames, {q['sim_time_s']:.1f} s "
                   f"in {q['wall_time_s']:.2f} s; {q['wall_ms_per_frame']:.2f} ms wall, {q['cpu_ms_per_frame']:.2f} ms CPU "
                   f"a frame; ran {q['mode']})")
+        c = b["processes"]["cpu_ms_per_frame_by_process"]
+        if {"parent", "render", "frontend"} <= set(c):
+            print(f"  processes, CPU a frame [ms]: parent (physics, devices, loop) {c['parent']:.2f}, render child "
+                  f"(render, noise, link, detection) {c['render']:.2f}, front-end child (LK, RANSAC) {c['frontend']:.2f}")
         print(f"  pipelined = sim.pipeline {r['default_mode']}: {p['realtime_factor']:.2f}x; results identical in "
               f"every mode: {r['identical_results']}")
         print(f"  naive loop  {nv['realtime_factor']:5.2f}x real time  ({nv['frames']} frames, "

@@ -1,32 +1,42 @@
-"""The batch simulator's process pipeline: render and front end in child processes, off the GIL.
+"""The batch simulator's process pipeline: render, detection and tracking in child processes,
+off the parent's GIL (`sim.pipeline: process`, groundstation/simulate.py).
 
-    parent (this process)           render child (drivers/sim/render_process.py)   front-end child (here)
-    physics, mocap, the loop  --->  SimCamera._produce: render, noise, link  --->  FeatureTracker.process
-    (plans each capture: seq,       into a slot of the frame ring                  on the slot's image, in
-     latency, faults)          <--------------------------------------------------- capture order
-                                    (seq, slot, FrontendResult): the parent copies the image, frees the slot
+    parent (this process)          render child                          front-end child
+    physics, mocap, the loop  -->  SimCamera._produce (render, noise,  -->  FeatureTracker.process
+    plans each capture (seq,       link) into a slot of the frame ring,    (LK, RANSAC) with those
+    latency, faults), ships        then the frame's corners                corners, in capture order
+    its pose                       (`DetectHook`: tracker.detect)
+         ^                                                                        |
+         +--- (seq, slot, FrontendResult): the parent copies the image, frees the slot
 
 Why it is exact: a frame is captured (its pose known) ~150 ms (4-5 frames) before it is
 delivered, and its front end needs only the frames before it. So the parent plans capture k
 (every random draw of the plan stays on its thread, in order), ships the pose to the render
-child and flies on; the render child draws the noise and link from the camera's generators
-(forked with it: the streams continue where the parent's stood) in capture order; the
-front-end child runs the loop's own `FeatureTracker` (forked with it) on every frame in
-capture order. When the loop steps a delivered frame, `ProcessTracker.process` hands it the
-result the child computed: the very calls of a run on one thread, so the results are
-bit-identical (tests/test_sim_pipeline.py).
+child and flies on. The render child (drivers/sim/render_process.py), a fork of the camera,
+draws the noise and link from the camera's generators (their streams continue where the
+parent's stood) in capture order, then detects the frame's corners with its copy of the
+loop's tracker (detection needs only the frame; that copy sees every frame in order). The
+front-end child, a fork of the loop's tracker, tracks the previous frame's corners into each
+frame (`process(..., detected=)`: the very result of `process` alone). When the loop steps a
+delivered frame, `ProcessTracker.process` hands it that result. The calls and draws are those
+of a run on one thread, so the results are bit-identical (tests/test_sim_pipeline.py).
+Detection goes with the render because the two children then weigh about the same (measured,
+bench/bench_sim.py prints each process's CPU a frame): with two cores the wall time a frame is
+bound by the busiest process and by half the sum.
 
 Frames travel through `FrameRing`: anonymous shared memory (`mmap(-1)`, MAP_SHARED) made
 before the fork and inherited by the children, so there is no name in /dev/shm to unlink or to
-leak, whatever way a process ends; only poses, slot numbers and front-end results go through
-pipes. A slot is free again once the parent has copied its image (the record and the viewer
-may keep it); the front-end child copies it first too (the tracker keeps the previous frame).
+leak, whatever way a process ends; only poses, slot numbers, corners and front-end results go
+through pipes. A slot is free again once the parent has copied its image (the record and the
+viewer may keep it); the front-end child copies it first too (the tracker keeps the previous
+frame). Copying a 720x480 frame costs ~10 us.
 
 Lifetime: children are forked (`fork`: the world, up to ~500 MB, is shared copy-on-write, never
 pickled), daemonic, ignore SIGINT (Ctrl-C is the parent's: it stops them), die with the parent
-(PR_SET_PDEATHSIG), and every wait of the parent is bounded: a child that dies or stops answering
-gives one `PipelineError` naming it, never a hang. `close()` stops them (stop message, join with a
-timeout, then terminate, then kill) on every path.
+(PR_SET_PDEATHSIG, and they check), and every wait of the parent is bounded: a child that dies
+or stops answering gives one `PipelineError` naming it, never a hang. `close()` stops them (stop
+message, join with a timeout, then terminate, then kill) on every path. They run one OpenCV
+thread each (set before the fork: OpenCV's pool cannot be reconfigured in a forked child).
 
 Not available (`process_unavailable`): without `fork` (not Linux), in a daemonic process (a
 multiprocessing or Dask worker cannot have children); the caller falls back to threads.
@@ -162,8 +172,11 @@ def _frontend_main(tracker, ring: FrameRing, conn_in, conn_out, parent_pid: int)
         if not wait_for(conn_in, parent_pid):
             return
         msg = conn_in.recv()
+        if msg[0] == "stop":                             # with the render child's CPU time, and ours
+            conn_out.send(("stop", {"render_s": msg[1], "frontend_s": time.process_time()}))
+            return
         if msg[0] != "frame":
-            conn_out.send(msg)                           # "stop" or a render "error": pass it on
+            conn_out.send(msg)                           # a render "error": pass it on
             return
         _, seq, slot, shape, t_s, extra, corners = msg
         try:
@@ -194,6 +207,7 @@ class ProcessPipeline:
         self._children: list[tuple[str, mp.process.BaseProcess]] = []
         self._done: dict[int, tuple] = {}
         self._closed = False
+        self.children_cpu_s: dict[str, float] = {}      # render_s, frontend_s: sent as they stop
         self.add_child("front-end", start_child("sim-frontend", _frontend_main,
                                                 (tracker, self.ring, self.frontend_in, fe_out, os.getpid())))
         fe_out.close()                                   # the child's end
@@ -233,6 +247,17 @@ class ProcessPipeline:
         self.ring.release(slot)
         self._done[seq] = (image, t_s, extra, result)
 
+    def _discard(self, timeout_s: float) -> None:
+        """Read what is left in the results pipe (on close): results nobody waits for, and the
+        children's CPU times (the front end's last message)."""
+        try:
+            while self._results.poll(timeout_s):
+                msg = self._results.recv()
+                if msg[0] == "stop":
+                    self.children_cpu_s = dict(msg[1])
+        except (EOFError, OSError):
+            time.sleep(timeout_s)
+
     def drain(self) -> None:
         """Take every result already back (frees their slots), without waiting."""
         while self._results.poll(0):
@@ -264,13 +289,10 @@ class ProcessPipeline:
         self._closed = True
         deadline = time.monotonic() + STOP_S
         while time.monotonic() < deadline and any(p.exitcode is None for _, p in self._children):
-            try:                                         # a child blocked on a full pipe can finish
-                while self._results.poll(0.05):
-                    self._results.recv()
-            except (EOFError, OSError):
-                time.sleep(0.05)
+            self._discard(0.05)                          # a child blocked on a full pipe can finish
             for _, proc in self._children:
                 proc.join(0)
+        self._discard(0.0)
         for _, proc in self._children:
             if proc.exitcode is None:
                 proc.terminate()

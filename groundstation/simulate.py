@@ -106,6 +106,7 @@ class SimResult:
     lost: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))       # per frame
     pipeline: str = "off"              # the pipeline mode that ran (module docstring)
     pipeline_note: str = ""            # why it is not the one asked for, if it is not
+    cpu_s: dict = field(default_factory=dict)   # CPU time of the run: parent_s (all threads), render_s, frontend_s (children)
 
 
 def pipeline_mode(value) -> str:
@@ -212,7 +213,7 @@ def run_simulation(loop: ClosedLoop, vehicle: SimVehicleLike, camera: SimCameraL
                    t0_s: float = 0.0, truth: TruePose | None = None) -> SimResult:
     """Fly `loop.mission` to the end (see the module docstring). Returns the summary and
     per-frame rows; the caller writes files."""
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     rng = np.random.default_rng(settings.seed + 7919)     # height-sensor noise, its own stream
     goal = loop.mission.waypoints_xy_m[-1]
     start = np.asarray(start_xy_m, float).reshape(2)
@@ -361,6 +362,7 @@ def run_simulation(loop: ClosedLoop, vehicle: SimVehicleLike, camera: SimCameraL
             loop.tracker = tracker
             sys.setswitchinterval(switch)
 
+    cpu = {"parent_s": time.process_time() - cpu0, **(procs.children_cpu_s if procs is not None else {})}
     st = vehicle.state
     true_xy = np.asarray(st.position_m[:2], float)
     odo = loop.odometry.last
@@ -393,7 +395,7 @@ def run_simulation(loop: ClosedLoop, vehicle: SimVehicleLike, camera: SimCameraL
         "state_source": loop.state_source,
         "seed": settings.seed,
     }
-    return SimResult(summary, rows, np.array(path).reshape(-1, 2), np.array(lost, bool), used, note)
+    return SimResult(summary, rows, np.array(path).reshape(-1, 2), np.array(lost, bool), used, note, cpu)
 
 
 NUMERIC_KEYS = ("path_length_m", "straight_length_m", "path_overhead_frac", "tracked_fraction", "frames",

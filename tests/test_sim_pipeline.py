@@ -140,6 +140,24 @@ def test_summary_and_trajectory_are_identical_in_processes_threads_and_in_line(t
     assert set(os.listdir("/dev/shm")) <= shm_before
 
 
+def test_colour_frames_through_a_uvc_receiver_are_identical_in_processes_and_in_line(tmp_path):
+    """BGR frames (the front end converts them; the render child leaves their detection to it)."""
+    runs = {}
+    for mode in ("off", "process"):
+        cfg = faulty_config(mode)
+        cfg["sim_camera"].update(color=True, mjpeg_quality=80)
+        cfg["sim_camera"]["faults"]["interference"] = [[0.5, 1.5, 0.5]]
+        runs[mode] = run_one(Scenario(cfg, WORLD, short_mission(tmp_path, 2.5), "mocap"), 5)[0]
+    a, b = runs["off"], runs["process"]
+    assert b.pipeline == "process" and a.summary["frames"] > 60
+    assert a.rows == b.rows
+    assert {k: v for k, v in a.summary.items() if k not in WALL_CLOCK} == \
+        {k: v for k, v in b.summary.items() if k not in WALL_CLOCK}
+    # the CPU time of each process of the run is reported (for the benchmark)
+    assert set(b.cpu_s) == {"parent_s", "render_s", "frontend_s"} and all(v > 0 for v in b.cpu_s.values())
+    assert set(a.cpu_s) == {"parent_s"}
+
+
 def test_the_cli_says_which_pipeline_ran_and_a_yaml_off_means_in_line(tmp_path):
     out = tmp_path / "run"
     assert main(["sim", "--world", WORLD, "--mission", short_mission(tmp_path, 1.0), "--out", str(out)]) == 0

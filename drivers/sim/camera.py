@@ -47,7 +47,10 @@ Lower level: `render(R, p)` (one noisy image now), `render_clean(R, p)` (no nois
 faults), `capture(t_s, R, p)` (one capture at your own time, queued) and `deliverable(t_s)`.
 `next_event_s` tells an event-driven runner when something next happens.
 `start_pipeline(on_frame)` renders on a worker thread, frame k+1 while the caller works on
-frame k, bit-identical to rendering in line (the batch simulator uses it; `stop_pipeline`).
+frame k, bit-identical to rendering in line (the batch simulator uses it; `stop_pipeline`);
+`start_process_pipeline(pipeline)` renders in a child process instead (drivers/sim/render_process.py,
+groundstation/sim_pipeline.py), also bit-identical. The module is longer than most (~560 lines):
+geometry, timing, faults and both pipelines share one camera's state and draws.
 `SimCameraSource` wraps it as an `interfaces.CameraSource` in real time (mock mode).
 """
 from __future__ import annotations

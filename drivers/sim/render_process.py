@@ -31,11 +31,11 @@ def _render_main(camera, ring, conn, out, hook, parent_pid: int) -> None:
         try:
             msg = conn.recv()
         except EOFError:
-            out.send(("stop",))
+            out.send(("stop", time.process_time()))
             return
         if msg[0] == "stop":
             conn.send(camera.render_state())
-            out.send(("stop",))
+            out.send(("stop", time.process_time()))
             return
         _, c, slot, R, p, start = msg
         try:
