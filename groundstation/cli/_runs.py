@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -112,6 +113,7 @@ def run_in_worker(sc: Scenario, seed: int):
     result, _, _ = run_one(sc, seed, pipeline="off")
     if result.pipeline != pipeline_mode(sc.cfg["sim"]["pipeline"]):
         result.pipeline_note = "in line in a worker process (every core runs a trial)"
+        logging.getLogger(__name__).info("seed %d: simulation pipeline %s", seed, result.pipeline_note)
     return result
 
 
