@@ -17,10 +17,10 @@ Pipelined (`SimSettings.pipeline`, `sim.pipeline`): nothing waits on a result be
 needs it: a frame is delivered ~150 ms (4-5 frames) after its capture, and the front end of frame
 k+1 needs only the frames before it; so frame k+1 is rendered and processed while this thread
 steps the physics and the rest of the loop for frame k.
-- `process` (the default): the camera renders in a child process and the front end runs in
-  another (groundstation/sim_pipeline.py: forked, frames through shared memory), off this
-  process's GIL. Where children cannot be had (no fork; a daemonic worker) it falls back to
-  `thread`, saying so in `SimResult.pipeline_note`.
+- `process` (the default): the camera renders and detects the frame's corners in a child
+  process and another tracks them (groundstation/sim_pipeline.py: forked, frames through
+  shared memory), off this process's GIL. Where children cannot be had (no fork; a daemonic
+  worker) it falls back to `thread`, saying so in `SimResult.pipeline_note`.
 - `thread`: the camera renders on a worker thread and two more run the front end (one detects
   the frame's corners, the other tracks the previous frame's into it: `PipelinedTracker`);
   OpenCV releases the GIL, the Python parts contend for it.
