@@ -239,3 +239,25 @@ def test_the_sensor_noise_is_the_saturated_sum_of_the_seeded_gaussian_table(sigm
             want = cv2.add(img, cv2.LUT(u, lut), dtype=cv2.CV_8U)
             assert np.array_equal(cam._add_noise(img), want)
         assert cam._noise_rng.bit_generator.state["state"] == ref_rng.bit_generator.state["state"]
+
+
+def test_a_child_that_stops_answering_gives_one_error_after_the_wait_not_a_hang():
+    cam = SimCamera(tex_world(), CAM, SimCameraParams(), seed=2)
+    procs = ProcessPipeline(FeatureTracker.from_config(load_config(), CAM), cam.frame_nbytes, wait_s=1.0)
+    cam.start_process_pipeline(procs)
+    frontend = next(p for p in mp.active_children() if p.name == "sim-frontend")
+    os.kill(frontend.pid, signal.SIGSTOP)
+    hist, t = PoseBuffer(), 0.0
+    hist.add(Pose(0.0, np.array([0.0, 0.0, 1.0])))
+    try:
+        with pytest.raises(PipelineError, match=r"^simulation pipeline: no frame from the children for 1 s$"):
+            while t < 2.0:
+                t = round(t + 0.005, 9)
+                hist.add(Pose(t, np.array([0.3 * t, 0.0, 1.0])))
+                cam.poll(t, hist.attitude_position_at)
+    finally:
+        os.kill(frontend.pid, signal.SIGCONT)
+        cam.stop_pipeline(abort=True)
+        procs.close()
+    assert t < 1.0                  # the first frame due (at ~0.15 s) was the one waited for
+    assert not mp.active_children()
