@@ -24,6 +24,12 @@ Detection goes with the render because the two children then weigh about the sam
 bench/bench_sim.py prints each process's CPU a frame): with two cores the wall time a frame is
 bound by the busiest process and by half the sum.
 
+Captures go to the children two to a message (`BATCH`; the parent sends what it holds as soon
+as it would wait): every wake-up of a child costs a context switch and cold caches on a 2-core
+machine running three processes; measured in the same run, 8.6 against 9.5 ms of CPU a frame
+(median of 4, a loaded machine). A frame's ~4.5 frames of slack between capture and delivery
+leave room for the one frame it may wait.
+
 Frames travel through `FrameRing`: anonymous shared memory (`mmap(-1)`, MAP_SHARED) made
 before the fork and inherited by the children, so there is no name in /dev/shm to unlink or to
 leak, whatever way a process ends; only poses, slot numbers, corners and front-end results go
@@ -59,6 +65,7 @@ WAIT_S = 60.0               # ours: a frame takes milliseconds; a minute without
 POLL_S = 0.25               # ours: how often a wait checks that the children are alive
 STOP_S = 5.0                # ours: a child's time to finish after the stop message
 DEFAULT_SLOTS = 12          # ours: > the captures in flight (latency 150 ms = ~5 frames) plus render-ahead
+BATCH = 2                   # ours: captures per message (fewer wake-ups of the children; costs a frame of the ~4.5 of slack)
 PR_SET_PDEATHSIG = 1        # linux/prctl.h
 
 
@@ -175,20 +182,22 @@ def _frontend_main(tracker, ring: FrameRing, conn_in, conn_out, parent_pid: int)
         if msg[0] == "stop":                             # with the render child's CPU time, and ours
             conn_out.send(("stop", {"render_s": msg[1], "frontend_s": time.process_time()}))
             return
-        if msg[0] != "frame":
+        if msg[0] != "frames":
             conn_out.send(msg)                           # a render "error": pass it on
             return
-        _, seq, slot, shape, t_s, extra, corners = msg
-        try:
-            image = ring.array(slot, shape).copy()       # the tracker keeps it past the slot's life
-            if corners is None:
-                result = tracker.process(image, t_s)
-            else:
-                result = tracker.process(image, t_s, None, lambda: corners)
-        except Exception as exc:                         # noqa: BLE001 - reported to the parent
-            conn_out.send(("error", seq, f"front end: {error_message(exc)}"))
-            return
-        conn_out.send(("frame", seq, slot, shape, t_s, extra, result))
+        out = []
+        for seq, slot, shape, t_s, extra, corners in msg[1]:
+            try:
+                image = ring.array(slot, shape).copy()   # the tracker keeps it past the slot's life
+                if corners is None:
+                    result = tracker.process(image, t_s)
+                else:
+                    result = tracker.process(image, t_s, None, lambda: corners)
+            except Exception as exc:                     # noqa: BLE001 - reported to the parent
+                conn_out.send(("error", seq, f"front end: {error_message(exc)}"))
+                return
+            out.append((seq, slot, shape, t_s, extra, result))
+        conn_out.send(("frames", out))
 
 
 class ProcessPipeline:
@@ -196,11 +205,12 @@ class ProcessPipeline:
     (`add_child`), and the results on their way back (`fetch`)."""
 
     def __init__(self, tracker, slot_bytes: int, n_slots: int = DEFAULT_SLOTS, wait_s: float = WAIT_S,
-                 detect_in_render: bool = True):
+                 detect_in_render: bool = True, batch: int = BATCH):
         self.tracker_proxy = ProcessTracker(tracker)
         self.render_hook = DetectHook(tracker) if detect_in_render else None
         self.ring = FrameRing(n_slots, slot_bytes)
-        self.wait_s = wait_s
+        self.wait_s, self.batch = wait_s, max(1, int(batch))
+        self.before_wait: Callable[[], None] | None = None   # the render side's flush (RenderProcess)
         ctx = mp.get_context("fork")
         self.frontend_in, self.render_out = ctx.Pipe(duplex=False)     # render child -> front end
         self._results, fe_out = ctx.Pipe(duplex=False)                 # front end -> parent
@@ -230,7 +240,10 @@ class ProcessPipeline:
         raise PipelineError(f"simulation pipeline: the pipe to the {role} process broke")
 
     def _receive(self) -> None:
-        """Wait (bounded) for the next front-end result; copy its image and free its slot."""
+        """Wait (bounded) for the next front-end results; copy their images and free their slots.
+        Captures still held for a batch are sent first when it would wait."""
+        if self.before_wait is not None and not self._results.poll(0):
+            self.before_wait()
         deadline = time.monotonic() + self.wait_s
         while not self._results.poll(POLL_S):
             self.check_children()
@@ -240,12 +253,12 @@ class ProcessPipeline:
             msg = self._results.recv()
         except EOFError:
             self.broken("front-end")
-        if msg[0] != "frame":
+        if msg[0] != "frames":
             raise PipelineError(f"simulation pipeline: {msg[2] if msg[0] == 'error' else 'stopped unexpectedly'}")
-        _, seq, slot, shape, t_s, extra, result = msg
-        image = self.ring.array(slot, shape).copy()
-        self.ring.release(slot)
-        self._done[seq] = (image, t_s, extra, result)
+        for seq, slot, shape, t_s, extra, result in msg[1]:
+            image = self.ring.array(slot, shape).copy()
+            self.ring.release(slot)
+            self._done[seq] = (image, t_s, extra, result)
 
     def _discard(self, timeout_s: float) -> None:
         """Read what is left in the results pipe (on close): results nobody waits for, and the
