@@ -26,8 +26,8 @@ bound by the busiest process and by half the sum.
 
 Captures go to the children two to a message (`BATCH`; the parent sends what it holds as soon
 as it would wait): every wake-up of a child costs a context switch and cold caches on a 2-core
-machine running three processes; measured in the same run, 8.6 against 9.5 ms of CPU a frame
-(median of 4, a loaded machine). A frame's ~4.5 frames of slack between capture and delivery
+machine running three processes; measured interleaved in one run, 8.6 against 9.5 ms of CPU a frame
+(medians of 4 runs each, paper_textured, the machine loaded by others: load 3.4-10). A frame's ~4.5 frames of slack between capture and delivery
 leave room for the one frame it may wait.
 
 Frames travel through `FrameRing`: anonymous shared memory (`mmap(-1)`, MAP_SHARED) made
