@@ -24,7 +24,7 @@ import csv
 import json
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -110,6 +110,8 @@ def run_in_worker(sc: Scenario, seed: int):
 
     from groundstation.simulate import pipeline_mode
     cv2.setNumThreads(1)             # OpenCV's own threads only contend with the other processes
+    # nor a detection worker beside the tracking (`frontend.overlap`: the same results either way)
+    sc = replace(sc, cfg={**sc.cfg, "frontend": {**sc.cfg["frontend"], "overlap": "never"}})
     result, _, _ = run_one(sc, seed, pipeline="off")
     if result.pipeline != pipeline_mode(sc.cfg["sim"]["pipeline"]):
         result.pipeline_note = "in line in a worker process (every core runs a trial)"
