@@ -41,29 +41,32 @@ IDENTITY_QUAT = np.array([0.0, 0.0, 0.0, 1.0])
 # ---- quaternion <-> matrix ----------------------------------------------------------------
 def quat_from_matrix(R) -> np.ndarray:
     """Rotation matrix (3, 3) -> unit quaternion (x, y, z, w) with w >= 0 (Shepperd's method)."""
-    R = np.asarray(R, np.float64)
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    # Python floats: called at every physics step, where numpy's per-element access cost more
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(R, np.float64).tolist()
+    tr = r00 + r11 + r22
     if tr > 0:
         s = math.sqrt(tr + 1.0) * 2
-        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s]
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
-        q = [0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
-    elif R[1, 1] > R[2, 2]:
-        s = math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
-        q = [(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
+        q = ((r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s, 0.25 * s)
+    elif r00 > r11 and r00 > r22:
+        s = math.sqrt(1.0 + r00 - r11 - r22) * 2
+        q = (0.25 * s, (r01 + r10) / s, (r02 + r20) / s, (r21 - r12) / s)
+    elif r11 > r22:
+        s = math.sqrt(1.0 + r11 - r00 - r22) * 2
+        q = ((r01 + r10) / s, 0.25 * s, (r12 + r21) / s, (r02 - r20) / s)
     else:
-        s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
-        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s]
-    q = np.array(q)
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0 else q
+        s = math.sqrt(1.0 + r22 - r00 - r11) * 2
+        q = ((r02 + r20) / s, (r12 + r21) / s, 0.25 * s, (r10 - r01) / s)
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if q[3] < 0:
+        n = -n
+    return np.array([q[0] / n, q[1] / n, q[2] / n, q[3] / n])
 
 
 def matrix_from_quat(quat_xyzw) -> np.ndarray:
     """Quaternion (x, y, z, w), normalised here -> rotation matrix (3, 3)."""
-    q = np.asarray(quat_xyzw, np.float64)
-    x, y, z, w = q / np.linalg.norm(q)
+    x, y, z, w = np.asarray(quat_xyzw, np.float64).tolist()
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    x, y, z, w = x / n, y / n, z / n, w / n
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
@@ -91,21 +94,25 @@ def slerp(q0, q1, a: float) -> np.ndarray:
     """Spherical linear interpolation from q0 (a = 0) to q1 (a = 1) along the shorter arc
     (q and -q are one rotation, so a yaw of +179 deg to -179 deg passes through 180 deg).
     A NaN anywhere gives NaN."""
-    q0 = np.asarray(q0, np.float64)
-    q1 = np.asarray(q1, np.float64)
-    if not (np.all(np.isfinite(q0)) and np.all(np.isfinite(q1))):
+    p = np.asarray(q0, np.float64).tolist()
+    q = np.asarray(q1, np.float64).tolist()
+    if not all(math.isfinite(v) for v in p + q):
         return np.full(4, np.nan)
-    q0 = q0 / np.linalg.norm(q0)
-    q1 = q1 / np.linalg.norm(q1)
-    dot = float(q0 @ q1)
+    n0 = math.sqrt(sum(v * v for v in p))
+    n1 = math.sqrt(sum(v * v for v in q))
+    p = [v / n0 for v in p]
+    q = [v / n1 for v in q]
+    dot = p[0] * q[0] + p[1] * q[1] + p[2] * q[2] + p[3] * q[3]
     if dot < 0.0:
-        q1, dot = -q1, -dot
+        q, dot = [-v for v in q], -dot
     if dot > 0.9995:                      # nearly parallel: the linear blend is exact enough
-        q = q0 + a * (q1 - q0)
-        return q / np.linalg.norm(q)
-    theta = math.acos(dot)
+        r = [u + a * (v - u) for u, v in zip(p, q)]
+        n = math.sqrt(sum(v * v for v in r))
+        return np.array([v / n for v in r])
+    theta = math.acos(min(dot, 1.0))
     s = math.sin(theta)
-    return (math.sin((1.0 - a) * theta) * q0 + math.sin(a * theta) * q1) / s
+    w0, w1 = math.sin((1.0 - a) * theta), math.sin(a * theta)
+    return np.array([(w0 * u + w1 * v) / s for u, v in zip(p, q)])
 
 
 # ---- yaw ------------------------------------------------------------------------------------
