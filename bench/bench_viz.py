@@ -2,6 +2,7 @@
 queue drops at 30 Hz.
 
     .venv/bin/python bench/bench_viz.py [--frames 300] [--rate-hz 30] [--repeat 2]
+        [--kinds off,file,...] [--baseline REV]
 
 The control step is the real front end and navigator on a synthetic textured floor (720x480,
 noise 3 grey levels) seen from a camera moving at 0.4 m/s -- the per-frame work of the loop
@@ -12,10 +13,16 @@ file+serve (what `fly` does). Printed: median / p90 control-step latency and its
 off; viz CPU per frame = process CPU minus the CPU of the threads that existed before the
 observer (so: the viz worker plus Rerun's own threads, file finalising included); the worker's
 own CPU per record; queue drops (worst run).
+
+`--baseline REV` (a git revision, e.g. `main`) also runs the viewer code of REV (its `ui/` and
+`groundstation/apf.py`, loaded from git as a separate package) in the same process, each of its
+runs next to the same run of this tree: an A/B on the same machine load. The front end and
+navigator are this tree's in both.
 """
 from __future__ import annotations
 
 import argparse
+import importlib
 import math
 import os
 import signal
@@ -103,13 +110,35 @@ def thread_cpu_s() -> dict[int, float]:
     return out
 
 
+def load_revision(rev: str):
+    """`make_observer` of the viewer at git revision `rev`: its ui/*.py and groundstation/apf.py
+    written to a temporary package `ui_at_<rev>` (imports of `ui` and `apf` pointed at it)."""
+    root = Path(__file__).resolve().parent.parent
+    pkg = "ui_at_" + "".join(c if c.isalnum() else "_" for c in rev)
+    out = Path(tempfile.mkdtemp(prefix="bench_viz_rev_")) / pkg
+    out.mkdir()
+    names = subprocess.run(["git", "ls-tree", "--name-only", rev, "ui/"], cwd=root, check=True,
+                           capture_output=True, text=True).stdout.split()
+    for name in [*names, "groundstation/apf.py"]:
+        if not name.endswith(".py"):
+            continue
+        src = subprocess.run(["git", "show", f"{rev}:{name}"], cwd=root, check=True, capture_output=True,
+                             text=True).stdout
+        src = (src.replace("from groundstation import apf", f"from {pkg} import apf")
+               .replace("from ui import ", f"from {pkg} import ").replace("from ui.", f"from {pkg}."))
+        (out / Path(name).name).write_text(src)
+    sys.path.insert(0, str(out.parent))
+    return importlib.import_module(f"{pkg}.observer").make_observer
+
+
 def run(mode: str, rrd: str | None, frames: int, rate_hz: float, cfg: dict, seed: int,
-        client: bool = False) -> dict:
+        client: bool = False, make_observer=None) -> dict:
     """One paced run. The viz CPU is the process CPU minus that of the threads that existed
     before the observer (the control thread and OpenCV's pool): the viz worker plus Rerun's
     batcher, encoder, file and gRPC threads, until the file is finalised."""
     from ui.sinks import viewer_binary
-    from ui.observer import make_observer
+    if make_observer is None:
+        from ui.observer import make_observer
 
     loop = SyntheticLoop(cfg, seed=seed, rate_hz=rate_hz)
     loop.step()                                        # OpenCV's pool starts before the baseline
@@ -165,6 +194,10 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=2, help="runs of each kind, interleaved; medians reported")
     ap.add_argument("--image-scale", type=float, default=None, help="override viz.image_scale")
     ap.add_argument("--rrd-dir", default=None, help="where the .rrd of the file run goes (default: a temp dir)")
+    ap.add_argument("--kinds", default="off,file,serve,serve+client,file+serve",
+                    help="runs to make, comma-separated (off is always made: the reference)")
+    ap.add_argument("--baseline", default=None, metavar="REV",
+                    help="also run the viewer code of this git revision, interleaved (A/B)")
     args = ap.parse_args(argv)
     cfg = load_config()
     cfg["viz"]["grpc_port"] = 19876                    # away from 9876, where a viewer may be open
@@ -175,26 +208,40 @@ def main(argv=None) -> int:
     kinds = [("off", "none", None, False), ("file", "none", str(rrd), False),
              ("serve", "serve", None, False), ("serve+client", "serve", None, True),
              ("file+serve", "serve", str(rrd), False)]
+    wanted = {"off", *args.kinds.split(",")}
+    unknown = wanted - {k[0] for k in kinds}
+    if unknown:
+        ap.error(f"--kinds: unknown {', '.join(sorted(unknown))}")
+    kinds = [k for k in kinds if k[0] in wanted]
+    versions = [("", None)]
+    if args.baseline:
+        versions.insert(0, (f" @{args.baseline}", load_revision(args.baseline)))
+    load0 = os.getloadavg()[0]
     run("none", None, 30, args.rate_hz, cfg, args.seed)        # warm-up (imports, OpenCV)
-    results: dict[str, list[dict]] = {k[0]: [] for k in kinds}
+    results: dict[str, list[dict]] = {}
     for _ in range(args.repeat):
         for name, mode, path, client in kinds:
-            results[name].append(run(mode, path, args.frames, args.rate_hz, cfg, args.seed, client))
+            for tag, make in versions if name != "off" else versions[-1:]:
+                results.setdefault(name + tag, []).append(
+                    run(mode, path, args.frames, args.rate_hz, cfg, args.seed, client, make))
     med = {name: {key: statistics.median(r[key] for r in rs) for key in rs[0]} for name, rs in results.items()}
     off = med["off"]
     print(f"viz benchmark: {args.frames} frames at {args.rate_hz:g} Hz, 720x480 grey, real front end + "
           f"navigator; median of {args.repeat} interleaved runs each; image_scale {cfg['viz']['image_scale']:g}, "
           f"JPEG q{cfg['viz']['jpeg_quality']}, field {cfg['viz']['field_cols']}x{cfg['viz']['field_rows']}")
-    print(f"{'run':13} {'step median':>11} {'p90':>8} {'vs off':>7} {'step CPU':>9} {'viz CPU/frame':>13} "
+    print(f"load average (1 min): {load0:.2f} at the start, {os.getloadavg()[0]:.2f} at the end; "
+          f"OpenCV threads {cv2.getNumThreads()}")
+    print(f"{'run':19} {'step median':>11} {'p90':>8} {'vs off':>7} {'step CPU':>9} {'viz CPU/frame':>13} "
           f"{'worker CPU':>10} {'dropped':>7} {'logged':>6}")
     for name, r in med.items():
         extra = 100.0 * (r["median_ms"] / off["median_ms"] - 1.0)
         viz_cpu = r["viz_cpu_ms"] if name != "off" else 0.0
-        print(f"{name:13} {r['median_ms']:9.2f}ms {r['p90_ms']:6.2f}ms {extra:+6.1f}% "
+        print(f"{name:19} {r['median_ms']:9.2f}ms {r['p90_ms']:6.2f}ms {extra:+6.1f}% "
               f"{r['step_cpu_ms']:7.2f}ms {viz_cpu:11.2f}ms "
               f"{r['worker_cpu_ms_per_record']:8.2f}ms {int(max(x['dropped'] for x in results[name])):7d} "
               f"{int(r['logged']):6d}")
-    print(f"(dropped: worst run; rrd: {rrd}, {rrd.stat().st_size / 1024 / args.frames:.0f} KiB a frame)")
+    size = f", {rrd.stat().st_size / 1024 / args.frames:.0f} KiB a frame" if rrd.exists() else ""
+    print(f"(dropped: worst run; rrd: {rrd}{size})")
     return 0
 
 

@@ -123,6 +123,7 @@ viz:
   trajectory_period_s: 0.2       # ours: the trajectory is re-sent at most this often (a strip of up to 2000 points; at once when tracking changes)
   charge_redraw_deg: 2.0   # ours: the charge map and θ̂_cs segment (functions of the goal direction alone) are re-sent after it turns this much
   texture_map_period_s: 0.5  # ours: world/texture_map is re-sent at most this often
+  plot_batch_s: 0.25       # ours: the plots' samples are sent in columns spanning this much capture time (one call per series, not one per frame; every sample kept, at most this late)
   opposed_quiet_s: 2.0     # ours: the OPPOSED status flickers near a local minimum: its log warning comes at most this often
   image_plane_m: 0.3       # ours: distance of the image plane from the camera in the 3D view
   floor_max_px: 1024       # ours: the floor picture is downscaled to at most this many pixels a side (3D view only)

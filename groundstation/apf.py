@@ -131,7 +131,8 @@ def field_map(points_px, goal_dir_img, grid_px, theta_cs_hat: float, r_px: float
         return np.zeros((len(grid), 2))
     dx = p[None, :, 0] - grid[:, 0, None]                     # (M, N): p_i - g_j
     dy = p[None, :, 1] - grid[:, 1, None]
-    d = np.maximum(np.hypot(dx, dy), np.float32(1e-6))
+    d = np.sqrt(dx * dx + dy * dy)                            # not np.hypot: 7x slower in float32
+    np.maximum(d, np.float32(1e-6), out=d)
     c = dx * g[0]
     c += dy * g[1]
     c /= d

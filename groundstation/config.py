@@ -176,6 +176,7 @@ RULES: dict[str, tuple] = {
     "viz.charge_redraw_deg": ("range", 0.0, 180.0),
     "viz.opposed_quiet_s": ("range", 0.0, 3600.0),
     "viz.texture_map_period_s": ("range", 0.0, 60.0),
+    "viz.plot_batch_s": ("range", 0.0, 5.0),
     "viz.image_plane_m": ("range", 0.01, 100.0),
     "viz.floor_max_px": ("range", 16, 16384),
     "odometry.min_inliers": ("range", 3, 5000),

@@ -153,6 +153,9 @@ class RecordingStream:
     def set_time(self, *a, **k):
         pass
 
+    def send_columns(self, path, indexes, columns):
+        self.logged.append((path, tuple(columns)))
+
 
 @pytest.mark.parametrize("quiet_s, warnings_expected", [(2.0, 2), (0.5, 6)])
 def test_opposed_warning_once_per_quiet_period(cfg, synthetic, quiet_s, warnings_expected):

@@ -33,8 +33,20 @@ from groundstation import apf
 from groundstation.camera_model import CameraModel
 from groundstation.navigator import OPPOSED
 from groundstation.records import LoopRecord
+from ui import batches as B
 from ui import entities as E
 from ui import overlays as O
+from ui.scalars import ScalarColumns
+
+
+# Descriptors of the components logged every frame (built as Arrow arrays by ui/batches.py).
+_IMAGE_BLOB = rr.EncodedImage.descriptor_blob()
+_POINTS_POS, _POINTS_RGBA = rr.Points2D.descriptor_positions(), rr.Points2D.descriptor_colors()
+_ARROWS_VEC, _ARROWS_CLASS = rr.Arrows2D.descriptor_vectors(), rr.Arrows2D.descriptor_class_ids()
+_SEG_BUFFER = rr.SegmentationImage.descriptor_buffer()
+_TF_TRANSLATION, _TF_QUAT = rr.Transform3D.descriptor_translation(), rr.Transform3D.descriptor_quaternion()
+_ARROWS3_VEC = rr.Arrows3D.descriptor_vectors()
+_POINTS3_POS = rr.Points3D.descriptor_positions()
 
 
 @dataclass(frozen=True)
@@ -54,6 +66,7 @@ class VizParams:
     image_plane_m: float = 0.3
     floor_max_px: int = 1024
     texture_map_period_s: float = 0.5
+    plot_batch_s: float = 0.25
     queue_size: int = 16
     close_timeout_s: float = 5.0
     worker_nice: int = 5
@@ -72,6 +85,7 @@ class VizParams:
             trajectory_max_points=v["trajectory_max_points"], trajectory_period_s=v["trajectory_period_s"],
             charge_redraw_rad=math.radians(v["charge_redraw_deg"]), opposed_quiet_s=v["opposed_quiet_s"],
             image_plane_m=v["image_plane_m"], texture_map_period_s=v["texture_map_period_s"],
+            plot_batch_s=v["plot_batch_s"],
             floor_max_px=v["floor_max_px"], queue_size=v["queue_size"], worker_nice=v["worker_nice"],
             close_timeout_s=v["close_timeout_s"], theta_cs_hat_rad=math.radians(a["theta_cs_hat_deg"]),
             r_px=a["r_px"], s_px=a["s_px"])
@@ -150,9 +164,10 @@ class RerunLogger:
     """Synchronous logging of records on `stream`; `VizObserver` runs it off the control thread.
 
     Per record: image, features, outliers, field, zones, the three velocities, the drone pose and
-    command, the scalars. Only when they change: the charge map and the θ̂_cs segment (functions
-    of the goal direction alone, redrawn past `charge_redraw_rad`), the waypoints, the trajectory
-    (at most every `trajectory_period_s`)."""
+    command, the scalars (sent in columns of `plot_batch_s`, `ui/scalars.py`). Only when they
+    change: the charge map and the θ̂_cs segment (functions of the goal direction alone, redrawn
+    past `charge_redraw_rad`), the waypoints, the trajectory (at most every
+    `trajectory_period_s`)."""
 
     def __init__(self, stream, params: VizParams, camera: CameraModel, *, floor_image=None,
                  floor_resolution_m=None, floor_origin_m=None, waypoints_xy_m=None):
@@ -181,6 +196,8 @@ class RerunLogger:
         self._plan_logged_t = -math.inf
         self._plan_blind = None
         self._stages: list[str] = []      # latency series, in their order on the LATENCY entity
+        self._plots = ScalarColumns(params.plot_batch_s)   # every plot sample, sent in columns
+        self._frame, self._t_s = 0, 0.0    # of the record being logged: where its samples go
         self.dropped = 0          # set by the observer, logged as metrics/viz_dropped
         self._dropped_logged = -1
         self.last_log_ms = float("nan")
@@ -195,8 +212,9 @@ class RerunLogger:
     def log(self, rec: LoopRecord) -> None:
         t0 = time.perf_counter()
         r = self.rec
-        r.set_time("frame", sequence=int(rec.frame_index))
-        r.set_time("capture_time", duration=float(rec.t_s))
+        self._frame, self._t_s = int(rec.frame_index), float(rec.t_s)
+        r.set_time("frame", sequence=self._frame)
+        r.set_time("capture_time", duration=self._t_s)
         if rec.image is None and rec.frontend is None:
             # A step between frames, sent for its events (e.g. ARRIVED on a mocap pose): it carries
             # the last frame's index, so it must not overwrite that frame's rows (camera view,
@@ -209,6 +227,8 @@ class RerunLogger:
             self._log_plan(rec)
             self._log_waypoints(rec)
             self._log_metrics(rec)
+            if self._plots.due(self._t_s):
+                self._plots.flush(r)
             self._log_text(rec)
         self.last_log_ms = (time.perf_counter() - t0) * 1e3
 
@@ -222,26 +242,27 @@ class RerunLogger:
                 img = cv2.resize(img, None, fx=p.image_scale, fy=p.image_scale, interpolation=cv2.INTER_AREA)
             ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, p.jpeg_quality])
             if ok:
-                r.log(E.IMAGE, rr.EncodedImage.from_fields(blob=jpg.reshape(-1)))
+                r.log(E.IMAGE, [B.blob(_IMAGE_BLOB, jpg)])
 
         # features coloured by charge (no navigation step: all neutral); rejected tracks grey
         if nav is not None:
-            pts, colors = nav.points_px, O.charge_colors(nav.q)
+            pts, colors = nav.points_px, O.pack_rgba(O.charge_colors(nav.q))
         elif fe is not None:
             pts = fe.inliers_px
-            colors = np.tile(O.NEUTRAL_RGB, (len(pts), 1))
+            colors = np.full(len(pts), O.pack_rgba(O.NEUTRAL_RGB)[0], np.uint32)
         else:
-            pts, colors = np.zeros((0, 2)), np.zeros((0, 3), np.uint8)
-        r.log(E.FEATURES, rr.Points2D.from_fields(positions=pts, colors=O.pack_rgba(colors)))
-        r.log(E.OUTLIERS, rr.Points2D.from_fields(positions=fe.outliers_px if fe is not None else np.zeros((0, 2))))
+            pts, colors = np.zeros((0, 2)), np.zeros(0, np.uint32)
+        r.log(E.FEATURES, [B.vec2(_POINTS_POS, pts), B.rgba(_POINTS_RGBA, colors)])
+        r.log(E.OUTLIERS, [B.vec2(_POINTS_POS, fe.outliers_px if fe is not None else np.zeros((0, 2)))])
 
         # field map and zones (Fig. 5c); the charge map (Fig. 5b) depends on the goal alone
         g = np.asarray(nav.goal_dir_img, float) if nav is not None else np.zeros(2)
         f_map = apf.field_map(pts if nav is not None else np.zeros((0, 2)), g, self._field_grid,
                               p.theta_cs_hat_rad, p.r_px, p.s_px)
         zones = O.zones_from_field(f_map, g)
-        r.log(E.FIELD, rr.Arrows2D.from_fields(vectors=O.field_arrows(f_map, self._field_len_px), class_ids=zones))
-        r.log(E.ZONES, rr.SegmentationImage.from_fields(buffer=zones.tobytes()))
+        r.log(E.FIELD, [B.vec2(_ARROWS_VEC, O.field_arrows(f_map, self._field_len_px)),
+                        B.class_ids(_ARROWS_CLASS, zones)])
+        r.log(E.ZONES, [B.blob(_SEG_BUFFER, zones)])
         if O.goal_turned(g, self._goal_logged, p.charge_redraw_rad):
             q_map = O.charge_map(self._w, self._h, p.charge_cols, p.charge_rows, g, self._center, p.theta_cs_hat_rad)
             r.log(E.CHARGE, rr.DepthImage(q_map, meter=1.0, colormap="viridis", depth_range=[0.0, 1.0]))
@@ -254,20 +275,19 @@ class RerunLogger:
         vel[0] = g
         if nav is not None:
             vel[1], vel[2] = nav.v_f_filtered_img, nav.v_img
-        r.log(E.VELOCITY, rr.Arrows2D.from_fields(vectors=vel * p.arrow_scale_px))
+        r.log(E.VELOCITY, [B.vec2(_ARROWS_VEC, vel * p.arrow_scale_px)])
 
     def _log_pose(self, rec: LoopRecord) -> None:
         r = self.rec
         pose = rec.pose_true if rec.pose_true is not None else rec.pose_est
         if pose is not None:
-            r.log(E.DRONE, rr.Transform3D.from_fields(translation=np.asarray(pose.position_m, float),
-                                                      quaternion=np.asarray(pose.quat_xyzw, float)))
+            r.log(E.DRONE, [B.vec3(_TF_TRANSLATION, pose.position_m), B.quat(_TF_QUAT, pose.quat_xyzw)])
             cmd = np.asarray(rec.cmd_body_mps, float).reshape(-1)[:2]
-            r.log(E.CMD_VEL, rr.Arrows3D.from_fields(vectors=[[cmd[0], cmd[1], 0.0]]))
+            r.log(E.CMD_VEL, [B.vec3(_ARROWS3_VEC, (cmd[0], cmd[1], 0.0))])
             self._track_dirty |= self._track.add(pose.position_m, bool(rec.tracked))
         if (rec.pose_true is not None and rec.pose_est is not None
                 and not np.allclose(rec.pose_true.position_m, rec.pose_est.position_m, atol=1e-6)):
-            r.log(E.ESTIMATE, rr.Points3D.from_fields(positions=[rec.pose_est.position_m]))
+            r.log(E.ESTIMATE, [B.vec3(_POINTS3_POS, rec.pose_est.position_m)])
             self._track_dirty |= self._track_est.add(rec.pose_est.position_m)
         flag_changed = self._last_tracked is not None and rec.tracked != self._last_tracked
         if self._track_dirty and (flag_changed or rec.t_s - self._track_logged_t >= self.p.trajectory_period_s):
@@ -331,7 +351,7 @@ class RerunLogger:
             return
         if not math.isfinite(v):
             return
-        self.rec.log(path, rr.Scalars.from_fields(scalars=v))
+        self._plots.add(path, self._frame, self._t_s, v)
 
     def _log_metrics(self, rec: LoopRecord) -> None:
         nav, fe = rec.nav, rec.frontend
@@ -374,7 +394,7 @@ class RerunLogger:
             except (TypeError, ValueError):
                 v = 0.0
             vals[i] = v if math.isfinite(v) else 0.0
-        self.rec.log(E.LATENCY, rr.Scalars.from_fields(scalars=vals))
+        self._plots.add(E.LATENCY, self._frame, self._t_s, vals)
 
     def _log_text(self, rec: LoopRecord, with_frame: bool = True) -> None:
         lines: list[tuple[str, str]] = []
@@ -403,7 +423,9 @@ class RerunLogger:
             self.rec.log(E.LOG, rr.TextLog(text, level=level))
 
     def finish(self) -> None:
-        """Log what was held back (the last trajectory points) before the stream closes."""
+        """Log what was held back (the plots' last samples, the last trajectory points, the
+        texture map) before the stream closes."""
+        self._plots.flush(self.rec)
         if self._track_dirty:
             self._log_trajectory()
         if self._map_pending is not None:

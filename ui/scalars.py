@@ -1,0 +1,61 @@
+"""The plots' samples, sent in columns: `ScalarColumns` gathers every scalar of a few frames and
+sends each series as one `send_columns` chunk.
+
+One `rr.log` per series per frame is ~6 Python-wrapper calls and batcher rows a frame for the
+plots alone; a column of N frames is one call per series every N frames. The viewer still gets
+every sample, each on its own `frame` and `capture_time` (exactly as `rr.log` would place it),
+at most `batch_s` of capture time late (`viz.plot_batch_s`: the plots stay live). `flush()` sends
+what is held; the logger calls it at finish, so nothing is lost when a run ends or is stopped.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import rerun as rr
+
+
+class ScalarColumns:
+    """Pending samples per entity path: frame, capture time [s], and the row's scalars (one
+    value, or one per series of a multi-series entity such as the latency)."""
+
+    def __init__(self, batch_s: float, max_rows: int = 256):
+        self.batch_s = float(batch_s)
+        self.max_rows = int(max_rows)      # a bound on what is held when capture time stands still
+        self._rows: dict[str, tuple[list, list, list]] = {}
+        self._t0_s: float | None = None
+        self._n = 0
+
+    def __len__(self) -> int:
+        """Rows held, all series."""
+        return self._n
+
+    def add(self, path: str, frame: int, t_s: float, values) -> None:
+        """One sample row of `path` at (frame, t_s); `values` a float or a 1-D array."""
+        frames, times, vals = self._rows.setdefault(path, ([], [], []))
+        frames.append(int(frame))
+        times.append(float(t_s))
+        vals.append(values)
+        self._n += 1
+        if self._t0_s is None:
+            self._t0_s = float(t_s)
+
+    def due(self, t_s: float) -> bool:
+        """Whether the held rows span `batch_s` of capture time (or the row bound): send them."""
+        if self._t0_s is None:
+            return False
+        return (self._n >= self.max_rows or not math.isfinite(t_s)
+                or abs(float(t_s) - self._t0_s) >= self.batch_s)
+
+    def flush(self, stream) -> None:
+        """Send every held row, one `send_columns` per entity path, and forget them."""
+        rows, self._rows, self._t0_s, self._n = self._rows, {}, None, 0
+        for path, (frames, times, vals) in rows.items():
+            arrays = [np.atleast_1d(np.asarray(v, np.float64)) for v in vals]
+            lengths = [len(a) for a in arrays]
+            column = rr.Scalars.columns(scalars=np.concatenate(arrays))
+            if any(n != 1 for n in lengths):
+                column = column.partition(lengths)
+            stream.send_columns(path, indexes=[rr.TimeColumn("frame", sequence=frames),
+                                               rr.TimeColumn("capture_time", duration=times)],
+                                columns=column)
