@@ -63,6 +63,21 @@ def charge_colors(q) -> np.ndarray:
     return out
 
 
+_NEUTRAL_PACKED = (int(NEUTRAL_RGB[0]) << 24) | (int(NEUTRAL_RGB[1]) << 16) | (int(NEUTRAL_RGB[2]) << 8) | 255
+
+
+def charge_colors_packed(q) -> np.ndarray:
+    """`pack_rgba(charge_colors(q))`, (N,) uint32, without the (N, 3) intermediates: the
+    viewer's per-frame feature colours."""
+    q = np.clip(np.asarray(q, np.float64).reshape(-1), 0.0, 1.0)
+    out = np.full(len(q), 255, np.uint32)
+    for channel, shift in ((0, 24), (1, 16), (2, 8)):
+        lo, hi = ATTRACT_LOW_RGB[channel], ATTRACT_HIGH_RGB[channel]
+        out |= np.rint(lo + (hi - lo) * q).astype(np.uint32) << np.uint32(shift)
+    out[q <= 0.0] = _NEUTRAL_PACKED
+    return out
+
+
 def charge_map(width_px: int, height_px: int, cols: int, rows: int, goal_dir_img, center_px,
                theta_cs_hat: float) -> np.ndarray:
     """(rows, cols) float32: the charge q a feature would get at each cell centre (Fig. 5b)."""
@@ -190,11 +205,14 @@ class Track:
         self.min_step_m, self.cap = min_step_m, cap
         self.pts = np.zeros((0, 3))
         self.flags = np.zeros(0, bool)
+        self._last: tuple | None = None        # the last point and flag, as floats (the common reject is cheap)
 
     def add(self, pos, flag: bool = True) -> bool:
-        pos = np.asarray(pos, float).reshape(3)
-        if len(self.pts) and flag == self.flags[-1] and np.linalg.norm(pos - self.pts[-1]) < self.min_step_m:
+        x, y, z = (float(v) for v in np.asarray(pos, float).reshape(3))
+        if self._last is not None and flag == self._last[3] and math.dist((x, y, z), self._last[:3]) < self.min_step_m:
             return False
+        self._last = (x, y, z, flag)
+        pos = np.array([x, y, z])
         self.pts = np.vstack([self.pts, pos])
         self.flags = np.append(self.flags, flag)
         if len(self.pts) > self.cap:

@@ -246,10 +246,10 @@ class RerunLogger:
 
         # features coloured by charge (no navigation step: all neutral); rejected tracks grey
         if nav is not None:
-            pts, colors = nav.points_px, O.pack_rgba(O.charge_colors(nav.q))
+            pts, colors = nav.points_px, O.charge_colors_packed(nav.q)
         elif fe is not None:
             pts = fe.inliers_px
-            colors = np.full(len(pts), O.pack_rgba(O.NEUTRAL_RGB)[0], np.uint32)
+            colors = O.charge_colors_packed(np.zeros(len(pts)))
         else:
             pts, colors = np.zeros((0, 2)), np.zeros(0, np.uint32)
         r.log(E.FEATURES, [B.vec2(_POINTS_POS, pts), B.rgba(_POINTS_RGBA, colors)])
@@ -286,6 +286,7 @@ class RerunLogger:
             r.log(E.CMD_VEL, [B.vec3(_ARROWS3_VEC, (cmd[0], cmd[1], 0.0))])
             self._track_dirty |= self._track.add(pose.position_m, bool(rec.tracked))
         if (rec.pose_true is not None and rec.pose_est is not None
+                and rec.pose_true is not rec.pose_est
                 and not np.allclose(rec.pose_true.position_m, rec.pose_est.position_m, atol=1e-6)):
             r.log(E.ESTIMATE, [B.vec3(_POINTS3_POS, rec.pose_est.position_m)])
             self._track_dirty |= self._track_est.add(rec.pose_est.position_m)
