@@ -259,3 +259,59 @@ def test_reduced_image_still_spans_the_camera_frame(cfg, synthetic, tmp_path):
     scale = [rb.column("Transform3D:scale").to_pylist() for rb in img["static"]
              if "Transform3D:scale" in rb.schema.names]
     assert scale and scale[0][0][0] == [2.0, 2.0, 1.0]
+
+
+# ---- the plots: samples sent in columns, none lost ------------------------------------------------
+@pytest.mark.parametrize("batch_s", [0.0, 0.25, 60.0])
+def test_every_plot_sample_is_recorded_when_the_run_is_stopped(cfg, synthetic, tmp_path, batch_s):
+    """Ctrl-C part-way: the observer is closed in a `finally`, and every frame seen so far has
+    its image and all its plot samples in the file, whatever the column length (60 s: all of
+    them were still held at the stop)."""
+    camera, recs = synthetic
+    c = {**cfg, "viz": {**cfg["viz"], "plot_batch_s": batch_s}}
+    path = tmp_path / "stopped.rrd"
+    obs = observer.make_observer("none", path, cfg=c, camera=camera, lossless=True)
+    with pytest.raises(KeyboardInterrupt):
+        try:
+            for r in recs:
+                if r.frame_index == 23:
+                    raise KeyboardInterrupt
+                obs.observe(r)
+        finally:
+            obs.close()
+    data = read_rrd(path)
+    seen = recs[:23]
+    frames = list(range(23))
+    assert sorted(column_by_frame(data["world/drone/camera/image"], "EncodedImage:blob")) == frames
+    for name, value in (("inliers", lambda r: r.frontend.n_inliers), ("lambda", lambda r: r.nav.lam),
+                        ("tracked", lambda r: float(r.tracked)), ("goal_distance_m", lambda r: r.goal_distance_m),
+                        ("battery_v", lambda r: r.health["battery_v"])):
+        got = column_by_frame(data[f"metrics/{name}"], "Scalars:scalars")
+        assert sorted(got) == frames, name
+        np.testing.assert_allclose([got[k][0] for k in frames], [value(r) for r in seen], rtol=1e-12, err_msg=name)
+    names = data["metrics/latency_ms"]["static"][-1].column("SeriesLines:names").to_pylist()[0]
+    lat = column_by_frame(data["metrics/latency_ms"], "Scalars:scalars")
+    assert sorted(lat) == frames
+    np.testing.assert_allclose([lat[k][names.index("track")] for k in frames],
+                               [r.frontend.times_ms["track"] for r in seen], rtol=1e-9)
+
+
+def test_plots_stay_live_while_flying(cfg, synthetic):
+    """With columns of 0.25 s the plot samples leave at least every 0.25 s of capture time (plus
+    a frame), each sample once, before the run ends."""
+    camera, recs = synthetic
+    stream = RecordingStream()
+    lg = RerunLogger(stream, replace(VizParams.from_config(cfg), plot_batch_s=0.25), camera)
+    sent_at = []                                        # frame being logged when inliers were sent
+    for r in recs:
+        before = sum(p == "metrics/inliers" for p, _ in stream.logged)
+        lg.log(r)
+        if sum(p == "metrics/inliers" for p, _ in stream.logged) > before:
+            sent_at.append(r.frame_index)
+    assert sent_at, "no plot sample sent before the end"
+    gaps = np.diff([-1, *sent_at])
+    assert gaps.max() <= round(0.25 * 30) + 1            # 30 Hz records
+    assert recs[-1].frame_index - sent_at[-1] <= round(0.25 * 30) + 1
+    lg.finish()
+    rows = sum(len(cols[0].as_arrow_array()) for p, cols in stream.logged if p == "metrics/inliers")
+    assert rows == len(recs)

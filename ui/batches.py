@@ -74,3 +74,21 @@ def blob(descriptor, data) -> rr.DescribedComponentBatch:
     values = pa.array(flat.reshape(-1))
     return rr.DescribedComponentBatch(
         _Ready(pa.ListArray.from_arrays(pa.array([0, len(values)], pa.int32()), values, type=_BYTES)), descriptor)
+
+
+try:                                   # the call `rr.log` ends in (rerun-sdk 0.41), without its wrappers
+    from rerun_bindings import log_arrow_msg as _log_arrow_msg
+except ImportError:                    # another SDK: the public path
+    _log_arrow_msg = None
+
+
+def log(stream, entity_path: str, *batches: rr.DescribedComponentBatch) -> None:
+    """`stream.log(entity_path, batches)` for batches of this module, minus the ~15 us a call of
+    Rerun's Python wrappers (exception context, re-validation of what is already Arrow). The
+    row is the same: the stream's timelines (`set_time`, `log_time`) are added natively."""
+    native = getattr(stream, "to_native", None)
+    if _log_arrow_msg is None or native is None:
+        stream.log(entity_path, list(batches))
+        return
+    _log_arrow_msg(entity_path, components={b.component_descriptor(): b.as_arrow_array() for b in batches},
+                   static_=False, recording=native())

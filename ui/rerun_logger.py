@@ -242,7 +242,7 @@ class RerunLogger:
                 img = cv2.resize(img, None, fx=p.image_scale, fy=p.image_scale, interpolation=cv2.INTER_AREA)
             ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, p.jpeg_quality])
             if ok:
-                r.log(E.IMAGE, [B.blob(_IMAGE_BLOB, jpg)])
+                B.log(r, E.IMAGE, B.blob(_IMAGE_BLOB, jpg))
 
         # features coloured by charge (no navigation step: all neutral); rejected tracks grey
         if nav is not None:
@@ -252,17 +252,17 @@ class RerunLogger:
             colors = O.charge_colors_packed(np.zeros(len(pts)))
         else:
             pts, colors = np.zeros((0, 2)), np.zeros(0, np.uint32)
-        r.log(E.FEATURES, [B.vec2(_POINTS_POS, pts), B.rgba(_POINTS_RGBA, colors)])
-        r.log(E.OUTLIERS, [B.vec2(_POINTS_POS, fe.outliers_px if fe is not None else np.zeros((0, 2)))])
+        B.log(r, E.FEATURES, B.vec2(_POINTS_POS, pts), B.rgba(_POINTS_RGBA, colors))
+        B.log(r, E.OUTLIERS, B.vec2(_POINTS_POS, fe.outliers_px if fe is not None else np.zeros((0, 2))))
 
         # field map and zones (Fig. 5c); the charge map (Fig. 5b) depends on the goal alone
         g = np.asarray(nav.goal_dir_img, float) if nav is not None else np.zeros(2)
         f_map = apf.field_map(pts if nav is not None else np.zeros((0, 2)), g, self._field_grid,
                               p.theta_cs_hat_rad, p.r_px, p.s_px)
         zones = O.zones_from_field(f_map, g)
-        r.log(E.FIELD, [B.vec2(_ARROWS_VEC, O.field_arrows(f_map, self._field_len_px)),
-                        B.class_ids(_ARROWS_CLASS, zones)])
-        r.log(E.ZONES, [B.blob(_SEG_BUFFER, zones)])
+        B.log(r, E.FIELD, B.vec2(_ARROWS_VEC, O.field_arrows(f_map, self._field_len_px)),
+              B.class_ids(_ARROWS_CLASS, zones))
+        B.log(r, E.ZONES, B.blob(_SEG_BUFFER, zones))
         if O.goal_turned(g, self._goal_logged, p.charge_redraw_rad):
             q_map = O.charge_map(self._w, self._h, p.charge_cols, p.charge_rows, g, self._center, p.theta_cs_hat_rad)
             r.log(E.CHARGE, rr.DepthImage(q_map, meter=1.0, colormap="viridis", depth_range=[0.0, 1.0]))
@@ -275,20 +275,20 @@ class RerunLogger:
         vel[0] = g
         if nav is not None:
             vel[1], vel[2] = nav.v_f_filtered_img, nav.v_img
-        r.log(E.VELOCITY, [B.vec2(_ARROWS_VEC, vel * p.arrow_scale_px)])
+        B.log(r, E.VELOCITY, B.vec2(_ARROWS_VEC, vel * p.arrow_scale_px))
 
     def _log_pose(self, rec: LoopRecord) -> None:
         r = self.rec
         pose = rec.pose_true if rec.pose_true is not None else rec.pose_est
         if pose is not None:
-            r.log(E.DRONE, [B.vec3(_TF_TRANSLATION, pose.position_m), B.quat(_TF_QUAT, pose.quat_xyzw)])
+            B.log(r, E.DRONE, B.vec3(_TF_TRANSLATION, pose.position_m), B.quat(_TF_QUAT, pose.quat_xyzw))
             cmd = np.asarray(rec.cmd_body_mps, float).reshape(-1)[:2]
-            r.log(E.CMD_VEL, [B.vec3(_ARROWS3_VEC, (cmd[0], cmd[1], 0.0))])
+            B.log(r, E.CMD_VEL, B.vec3(_ARROWS3_VEC, (cmd[0], cmd[1], 0.0)))
             self._track_dirty |= self._track.add(pose.position_m, bool(rec.tracked))
         if (rec.pose_true is not None and rec.pose_est is not None
                 and rec.pose_true is not rec.pose_est
                 and not np.allclose(rec.pose_true.position_m, rec.pose_est.position_m, atol=1e-6)):
-            r.log(E.ESTIMATE, [B.vec3(_POINTS3_POS, rec.pose_est.position_m)])
+            B.log(r, E.ESTIMATE, B.vec3(_POINTS3_POS, rec.pose_est.position_m))
             self._track_dirty |= self._track_est.add(rec.pose_est.position_m)
         flag_changed = self._last_tracked is not None and rec.tracked != self._last_tracked
         if self._track_dirty and (flag_changed or rec.t_s - self._track_logged_t >= self.p.trajectory_period_s):
