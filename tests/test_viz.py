@@ -10,6 +10,7 @@ from dataclasses import replace
 
 import cv2
 import numpy as np
+import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
@@ -289,6 +290,11 @@ def test_every_plot_sample_is_recorded_when_the_run_is_stopped(cfg, synthetic, t
         got = column_by_frame(data[f"metrics/{name}"], "Scalars:scalars")
         assert sorted(got) == frames, name
         np.testing.assert_allclose([got[k][0] for k in frames], [value(r) for r in seen], rtol=1e-12, err_msg=name)
+    # each sample sits at its frame's capture time, exactly where the frame's image is
+    def capture_ns(entity):
+        return {f: t for rb in entity["temporal"] for f, t in
+                zip(rb.column("frame").to_pylist(), rb.column("capture_time").cast(pa.int64()).to_pylist())}
+    assert capture_ns(data["metrics/inliers"]) == capture_ns(data["world/drone/camera/image"])
     names = data["metrics/latency_ms"]["static"][-1].column("SeriesLines:names").to_pylist()[0]
     lat = column_by_frame(data["metrics/latency_ms"], "Scalars:scalars")
     assert sorted(lat) == frames

@@ -12,12 +12,31 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
+
+_SCALARS = rr.Scalars.descriptor_scalars()
+_SCALARS_COLUMN = next(iter(rr.Scalars.columns(scalars=np.zeros(1)))).as_arrow_array().type
+
+
+class _Column:
+    """A `ComponentColumn`-like column already in Arrow (one list of scalars per row)."""
+    __slots__ = ("_array",)
+
+    def __init__(self, array: pa.Array):
+        self._array = array
+
+    def component_descriptor(self):
+        return _SCALARS
+
+    def as_arrow_array(self) -> pa.Array:
+        return self._array
 
 
 class ScalarColumns:
-    """Pending samples per entity path: frame, capture time [s], and the row's scalars (one
-    value, or one per series of a multi-series entity such as the latency)."""
+    """Pending samples per entity path: frame, capture time [ns, rounded as `set_time` does],
+    and the row's scalars (one value, or one per series of a multi-series entity such as the
+    latency)."""
 
     def __init__(self, batch_s: float, max_rows: int = 256):
         self.batch_s = float(batch_s)
@@ -32,9 +51,9 @@ class ScalarColumns:
 
     def add(self, path: str, frame: int, t_s: float, values) -> None:
         """One sample row of `path` at (frame, t_s); `values` a float or a 1-D array."""
-        frames, times, vals = self._rows.setdefault(path, ([], [], []))
+        frames, times_ns, vals = self._rows.setdefault(path, ([], [], []))
         frames.append(int(frame))
-        times.append(float(t_s))
+        times_ns.append(round(1e9 * float(t_s)))
         vals.append(values)
         self._n += 1
         if self._t0_s is None:
@@ -48,14 +67,20 @@ class ScalarColumns:
                 or abs(float(t_s) - self._t0_s) >= self.batch_s)
 
     def flush(self, stream) -> None:
-        """Send every held row, one `send_columns` per entity path, and forget them."""
+        """Send every held row, one `send_columns` per entity path, and forget them. The columns
+        are built in Arrow here (Rerun's converters take ~0.3 ms a series, element by element)."""
         rows, self._rows, self._t0_s, self._n = self._rows, {}, None, 0
-        for path, (frames, times, vals) in rows.items():
-            arrays = [np.atleast_1d(np.asarray(v, np.float64)) for v in vals]
-            lengths = [len(a) for a in arrays]
-            column = rr.Scalars.columns(scalars=np.concatenate(arrays))
-            if any(n != 1 for n in lengths):
-                column = column.partition(lengths)
-            stream.send_columns(path, indexes=[rr.TimeColumn("frame", sequence=frames),
-                                               rr.TimeColumn("capture_time", duration=times)],
-                                columns=column)
+        for path, (frames, times_ns, vals) in rows.items():
+            if all(isinstance(v, float) for v in vals):
+                values = np.array(vals, np.float64)
+                offsets = np.arange(len(vals) + 1, dtype=np.int32)
+            else:
+                arrays = [np.atleast_1d(np.asarray(v, np.float64)) for v in vals]
+                values = np.concatenate(arrays)
+                offsets = np.zeros(len(arrays) + 1, np.int32)
+                np.cumsum([len(a) for a in arrays], out=offsets[1:])
+            column = pa.ListArray.from_arrays(pa.array(offsets), pa.array(values), type=_SCALARS_COLUMN)
+            stream.send_columns(path, indexes=[
+                rr.TimeColumn("frame", sequence=np.array(frames, np.int64)),
+                rr.TimeColumn("capture_time", duration=np.array(times_ns, "timedelta64[ns]"))],
+                columns=[_Column(column)])
