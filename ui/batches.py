@@ -21,6 +21,8 @@ _QUAT = _C.RotationQuatBatch(np.array([[0.0, 0.0, 0.0, 1.0]], np.float32)).as_ar
 _U32 = _C.ColorBatch(np.zeros(1, np.uint32)).as_arrow_array().type
 _U16 = _C.ClassIdBatch(np.zeros(1, np.uint16)).as_arrow_array().type
 _BYTES = _C.BlobBatch(np.zeros(1, np.uint8)).as_arrow_array().type
+_F32 = _C.RadiusBatch(np.zeros(1, np.float32)).as_arrow_array().type
+_STRIPS3 = _C.LineStrip3DBatch([np.zeros((2, 3), np.float32)]).as_arrow_array().type
 
 
 class _Ready:
@@ -65,6 +67,24 @@ def rgba(descriptor, packed) -> rr.DescribedComponentBatch:
 def class_ids(descriptor, ids) -> rr.DescribedComponentBatch:
     """(N,) class ids (annotation-context classes)."""
     return rr.DescribedComponentBatch(_Ready(pa.array(np.asarray(ids, np.uint16).reshape(-1), type=_U16)),
+                                      descriptor)
+
+
+def floats(descriptor, values) -> rr.DescribedComponentBatch:
+    """(N,) float32 values (radii)."""
+    return rr.DescribedComponentBatch(_Ready(pa.array(np.asarray(values, np.float32).reshape(-1), type=_F32)),
+                                      descriptor)
+
+
+def strips3(descriptor, strips) -> rr.DescribedComponentBatch:
+    """Line strips, each (K, 3), as one list of float32 points per strip."""
+    lengths = [len(st) for st in strips]
+    offsets = np.zeros(len(strips) + 1, np.int32)
+    np.cumsum(lengths, out=offsets[1:])
+    points = np.concatenate([np.asarray(st, np.float32).reshape(-1, 3) for st in strips]) if strips else \
+        np.zeros((0, 3), np.float32)
+    values = _fixed(points, 3, _STRIPS3.value_type)
+    return rr.DescribedComponentBatch(_Ready(pa.ListArray.from_arrays(pa.array(offsets), values, type=_STRIPS3)),
                                       descriptor)
 
 

@@ -73,7 +73,10 @@ def charge_colors_packed(q) -> np.ndarray:
     out = np.full(len(q), 255, np.uint32)
     for channel, shift in ((0, 24), (1, 16), (2, 8)):
         lo, hi = ATTRACT_LOW_RGB[channel], ATTRACT_HIGH_RGB[channel]
-        out |= np.rint(lo + (hi - lo) * q).astype(np.uint32) << np.uint32(shift)
+        if lo == hi:                    # red: 255 along the whole ramp
+            out |= np.uint32(int(lo) << shift)
+        else:
+            out |= np.rint(lo + (hi - lo) * q).astype(np.uint32) << np.uint32(shift)
     out[q <= 0.0] = _NEUTRAL_PACKED
     return out
 

@@ -47,6 +47,8 @@ _SEG_BUFFER = rr.SegmentationImage.descriptor_buffer()
 _TF_TRANSLATION, _TF_QUAT = rr.Transform3D.descriptor_translation(), rr.Transform3D.descriptor_quaternion()
 _ARROWS3_VEC = rr.Arrows3D.descriptor_vectors()
 _POINTS3_POS = rr.Points3D.descriptor_positions()
+_STRIPS3 = rr.LineStrips3D.descriptor_strips()
+_STRIPS3_RGBA, _STRIPS3_RADII = rr.LineStrips3D.descriptor_colors(), rr.LineStrips3D.descriptor_radii()
 
 
 @dataclass(frozen=True)
@@ -186,6 +188,7 @@ class RerunLogger:
         self._track_dirty = False
         self._track_logged_t = -math.inf
         self._goal_logged: np.ndarray | None = None
+        self._goal_unturned = b""            # bytes of the last goal found not to have turned
         self._last_state = None
         self._last_status = None
         self._opposed_logged_t = -math.inf
@@ -263,12 +266,14 @@ class RerunLogger:
         B.log(r, E.FIELD, B.vec2(_ARROWS_VEC, O.field_arrows(f_map, self._field_len_px)),
               B.class_ids(_ARROWS_CLASS, zones))
         B.log(r, E.ZONES, B.blob(_SEG_BUFFER, zones))
-        if O.goal_turned(g, self._goal_logged, p.charge_redraw_rad):
+        g_key = g.tobytes()                 # the goal rarely changes between frames: skip the test then
+        if g_key != self._goal_unturned and O.goal_turned(g, self._goal_logged, p.charge_redraw_rad):
             q_map = O.charge_map(self._w, self._h, p.charge_cols, p.charge_rows, g, self._center, p.theta_cs_hat_rad)
             r.log(E.CHARGE, rr.DepthImage(q_map, meter=1.0, colormap="viridis", depth_range=[0.0, 1.0]))
             r.log(E.SEGMENT, rr.LineStrips2D([O.segment_strip(self._center, g, p.theta_cs_hat_rad, p.r_px + p.s_px)],
                                              colors=[O.SEGMENT_RGBA], radii=1.0, labels=["θ̂_cs neutral"]))
             self._goal_logged = g.copy()
+        self._goal_unturned = g_key         # now it has not turned from the goal drawn
 
         # the three velocities at p_c, one entity (origins, colours and labels are static)
         vel = np.zeros((3, 2))
@@ -297,7 +302,8 @@ class RerunLogger:
 
     def _log_trajectory(self) -> None:
         strips, colors, radii = O.trajectory_strips(self._track, self._track_est)
-        self.rec.log(E.TRAJECTORY, rr.LineStrips3D(strips, colors=colors, radii=radii))
+        B.log(self.rec, E.TRAJECTORY, B.strips3(_STRIPS3, strips), B.rgba(_STRIPS3_RGBA, O.pack_rgba(colors) if colors else []),
+              B.floats(_STRIPS3_RADII, radii))
         self._track_dirty = False
 
     def _log_plan(self, rec: LoopRecord) -> None:
