@@ -302,8 +302,8 @@ class RerunLogger:
 
     def _log_trajectory(self) -> None:
         strips, colors, radii = O.trajectory_strips(self._track, self._track_est)
-        B.log(self.rec, E.TRAJECTORY, B.strips3(_STRIPS3, strips), B.rgba(_STRIPS3_RGBA, O.pack_rgba(colors) if colors else []),
-              B.floats(_STRIPS3_RADII, radii))
+        B.log(self.rec, E.TRAJECTORY, B.strips3(_STRIPS3, strips),
+              B.rgba(_STRIPS3_RGBA, O.pack_rgba(colors) if colors else []), B.floats(_STRIPS3_RADII, radii))
         self._track_dirty = False
 
     def _log_plan(self, rec: LoopRecord) -> None:
