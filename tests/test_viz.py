@@ -321,3 +321,24 @@ def test_plots_stay_live_while_flying(cfg, synthetic):
     lg.finish()
     rows = sum(len(cols[0].as_arrow_array()) for p, cols in stream.logged if p == "metrics/inliers")
     assert rows == len(recs)
+
+
+def test_the_rejected_tracks_shown_at_every_frame_are_that_frames(cfg, synthetic, tmp_path):
+    """Outliers come and go; what the viewer shows at frame k (the latest row at or before k,
+    its latest-at rule) is frame k's outliers, also where frames without any send no row."""
+    camera, recs = synthetic
+    rng = np.random.default_rng(3)
+    with_out = {3, 4, 9, 20, 21}
+    recs = [replace(r, frontend=replace(r.frontend, outliers_px=rng.uniform(0, 400, (k % 3 + 1, 2))
+                                        if r.frame_index in with_out else np.zeros((0, 2))))
+            for k, r in enumerate(recs[:30])]
+    path = tmp_path / "outliers.rrd"
+    obs = observer.make_observer("none", path, cfg=cfg, camera=camera, lossless=True)
+    for r in recs:
+        obs.observe(r)
+    obs.close()
+    rows = column_by_frame(read_rrd(path)["world/drone/camera/outliers"], "Points2D:positions")
+    assert len(rows) < len(recs)                        # frames of none after none send nothing
+    for r in recs:
+        shown = rows[max(f for f in rows if f <= r.frame_index)]
+        np.testing.assert_allclose(np.asarray(shown, float).reshape(-1, 2), r.frontend.outliers_px, atol=1e-3)

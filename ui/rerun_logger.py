@@ -18,6 +18,12 @@ thread that runs this off the control loop is `ui/observer.py`. Nothing here own
 
 Arrow lengths on the image are `arrow_scale_px` per unit: v̂_g is a unit vector, the feature
 arrow is the low-passed feature action that enters the blend, the command arrow is v (|v| <= 1).
+
+Cost (issue 14: < 3 ms of CPU a frame, all threads): the rows logged every frame are built as
+Arrow arrays by `ui/batches.py` (Rerun's archetype converters cost more than the rows' data),
+the plots' samples leave in columns of `viz.plot_batch_s` (`ui/scalars.py`), everything that
+does not change is static (`log_scene`), and the camera image is JPEG-encoded once per frame
+for every sink of the stream (file and server alike).
 """
 from __future__ import annotations
 
@@ -188,6 +194,7 @@ class RerunLogger:
         self._track_dirty = False
         self._track_logged_t = -math.inf
         self._goal_logged: np.ndarray | None = None
+        self._outliers_shown = True          # so the first frame logs its (maybe empty) outliers
         self._goal_unturned = b""            # bytes of the last goal found not to have turned
         self._last_state = None
         self._last_status = None
@@ -256,7 +263,10 @@ class RerunLogger:
         else:
             pts, colors = np.zeros((0, 2)), np.zeros(0, np.uint32)
         B.log(r, E.FEATURES, B.vec2(_POINTS_POS, pts), B.rgba(_POINTS_RGBA, colors))
-        B.log(r, E.OUTLIERS, B.vec2(_POINTS_POS, fe.outliers_px if fe is not None else np.zeros((0, 2))))
+        outliers = fe.outliers_px if fe is not None else np.zeros((0, 2))
+        if len(outliers) or self._outliers_shown:     # none after none: the view already shows none
+            B.log(r, E.OUTLIERS, B.vec2(_POINTS_POS, outliers))
+            self._outliers_shown = len(outliers) > 0
 
         # field map and zones (Fig. 5c); the charge map (Fig. 5b) depends on the goal alone
         g = np.asarray(nav.goal_dir_img, float) if nav is not None else np.zeros(2)
