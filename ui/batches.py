@@ -112,3 +112,22 @@ def log(stream, entity_path: str, *batches: rr.DescribedComponentBatch) -> None:
         return
     _log_arrow_msg(entity_path, components={b.component_descriptor(): b.as_arrow_array() for b in batches},
                    static_=False, recording=native())
+
+
+try:
+    from rerun_bindings import set_time_duration_nanos as _set_duration, set_time_sequence as _set_sequence
+except ImportError:
+    _set_duration = _set_sequence = None
+
+
+def set_frame_time(stream, frame: int, t_s: float) -> None:
+    """`set_time("frame", sequence=frame)` and `set_time("capture_time", duration=t_s)` on this
+    thread, without the wrappers' argument checks; nanoseconds rounded as `set_time` rounds."""
+    native = getattr(stream, "to_native", None)
+    if _set_sequence is None or native is None:
+        stream.set_time("frame", sequence=frame)
+        stream.set_time("capture_time", duration=t_s)
+        return
+    rec = native()
+    _set_sequence("frame", frame, recording=rec)
+    _set_duration("capture_time", round(1e9 * t_s), recording=rec)

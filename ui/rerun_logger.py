@@ -194,6 +194,7 @@ class RerunLogger:
         self._track_dirty = False
         self._track_logged_t = -math.inf
         self._goal_logged: np.ndarray | None = None
+        self._health_paths: dict[str, str] = {}   # health key -> its metrics/ path
         self._outliers_shown = True          # so the first frame logs its (maybe empty) outliers
         self._goal_unturned = b""            # bytes of the last goal found not to have turned
         self._last_state = None
@@ -223,8 +224,7 @@ class RerunLogger:
         t0 = time.perf_counter()
         r = self.rec
         self._frame, self._t_s = int(rec.frame_index), float(rec.t_s)
-        r.set_time("frame", sequence=self._frame)
-        r.set_time("capture_time", duration=self._t_s)
+        B.set_frame_time(r, self._frame, self._t_s)
         if rec.image is None and rec.frontend is None:
             # A step between frames, sent for its events (e.g. ARRIVED on a mocap pose): it carries
             # the last frame's index, so it must not overwrite that frame's rows (camera view,
@@ -393,7 +393,10 @@ class RerunLogger:
         self._log_latency(stages)
         for key, value in (rec.health or {}).items():
             if isinstance(value, (int, float)) and not isinstance(value, bool):
-                self._scalar(E.metric(E.metric_name(key)), value)
+                path = self._health_paths.get(key)
+                if path is None:
+                    path = self._health_paths[key] = E.metric(E.metric_name(key))
+                self._scalar(path, value)
 
     def _log_latency(self, stages: dict) -> None:
         """Every stage's latency [ms] in one call: a series per stage of the LATENCY entity, in
