@@ -131,3 +131,27 @@ def set_frame_time(stream, frame: int, t_s: float) -> None:
     rec = native()
     _set_sequence("frame", frame, recording=rec)
     _set_duration("capture_time", round(1e9 * t_s), recording=rec)
+
+
+class Rows:
+    """A frame's rows, held until all are built and then sent back to back (`send`).
+
+    Each row handed to the SDK wakes its batcher thread when it sleeps (a futex syscall in the
+    caller and a wake-up of that thread: about as much CPU as building the row). Rows sent within
+    a few microseconds of each other find it still awake, so a frame costs about one wake-up
+    instead of one per row. The rows and their times are the same (the thread's time is set
+    once a frame, before any row)."""
+
+    def __init__(self):
+        self._rows: list[tuple[str, tuple]] = []
+
+    def add(self, entity_path: str, *batches: rr.DescribedComponentBatch) -> None:
+        self._rows.append((entity_path, batches))
+
+    def clear(self) -> None:
+        self._rows = []
+
+    def send(self, stream) -> None:
+        rows, self._rows = self._rows, []
+        for path, batches in rows:
+            log(stream, path, *batches)
