@@ -342,3 +342,23 @@ def test_the_rejected_tracks_shown_at_every_frame_are_that_frames(cfg, synthetic
     for r in recs:
         shown = rows[max(f for f in rows if f <= r.frame_index)]
         np.testing.assert_allclose(np.asarray(shown, float).reshape(-1, 2), r.frontend.outliers_px, atol=1e-3)
+
+
+def test_a_record_that_fails_part_way_keeps_what_was_drawn_at_its_own_frame(cfg, synthetic, tmp_path):
+    """A malformed record (no command) fails in the pose part: its image and features are still
+    recorded at its frame, the viewer counts one error, and the next frame is whole."""
+    camera, recs = synthetic
+    bad = replace(recs[6], cmd_body_mps=None)
+    path = tmp_path / "failed.rrd"
+    obs = observer.make_observer("none", path, cfg=cfg, camera=camera, lossless=True)
+    for r in [*recs[:6], bad, *recs[7:10]]:
+        obs.observe(r)
+    obs.close()
+    assert obs.stats()["errors"] == 1
+    data = read_rrd(path)
+    images = column_by_frame(data["world/drone/camera/image"], "EncodedImage:blob")
+    assert sorted(images) == list(range(10))
+    pos = column_by_frame(data["world/drone/camera/features"], "Points2D:positions")
+    np.testing.assert_allclose(np.asarray(pos[6], float).reshape(-1, 2), recs[6].nav.points_px, atol=1e-3)
+    np.testing.assert_allclose(np.asarray(pos[7], float).reshape(-1, 2), recs[7].nav.points_px, atol=1e-3)
+    assert sorted(column_by_frame(data["world/drone/cmd_vel"], "Arrows3D:vectors")) == [k for k in range(10) if k != 6]

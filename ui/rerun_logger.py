@@ -224,25 +224,26 @@ class RerunLogger:
     def log(self, rec: LoopRecord) -> None:
         t0 = time.perf_counter()
         r = self.rec
-        self._rows.clear()                  # rows a failed record left must not take this one's time
         self._frame, self._t_s = int(rec.frame_index), float(rec.t_s)
         B.set_frame_time(r, self._frame, self._t_s)
-        if rec.image is None and rec.frontend is None:
-            # A step between frames, sent for its events (e.g. ARRIVED on a mocap pose): it carries
-            # the last frame's index, so it must not overwrite that frame's rows (camera view,
-            # pose, metrics), and it knows nothing of tracking.
-            self._log_waypoints(rec)
-            self._log_text(rec, with_frame=False)
-        else:
-            self._log_camera(rec)
-            self._log_pose(rec)
-            self._log_plan(rec)
-            self._log_waypoints(rec)
-            self._log_metrics(rec)
-            if self._plots.due(self._t_s):
-                self._plots.flush(r)
-            self._log_text(rec)
-        self._rows.send(r)
+        try:
+            if rec.image is None and rec.frontend is None:
+                # A step between frames, sent for its events (e.g. ARRIVED on a mocap pose): it
+                # carries the last frame's index, so it must not overwrite that frame's rows
+                # (camera view, pose, metrics), and it knows nothing of tracking.
+                self._log_waypoints(rec)
+                self._log_text(rec, with_frame=False)
+            else:
+                self._log_camera(rec)
+                self._log_pose(rec)
+                self._log_plan(rec)
+                self._log_waypoints(rec)
+                self._log_metrics(rec)
+                if self._plots.due(self._t_s):
+                    self._plots.flush(r)
+                self._log_text(rec)
+        finally:                            # what was built, at this record's time, even if a part failed
+            self._rows.send(r)
         self.last_log_ms = (time.perf_counter() - t0) * 1e3
 
     def _log_camera(self, rec: LoopRecord) -> None:
