@@ -215,7 +215,11 @@ def main(argv=None) -> int:
     kinds = [k for k in kinds if k[0] in wanted]
     versions = [("", None)]
     if args.baseline:
-        versions.insert(0, (f" @{args.baseline}", load_revision(args.baseline)))
+        try:
+            versions.insert(0, (f" @{args.baseline}", load_revision(args.baseline)))
+        except subprocess.CalledProcessError as exc:
+            ap.error(f"--baseline: not a git revision with ui/ here: {args.baseline!r} "
+                     f"({((exc.stderr or '').strip().splitlines() or ['git failed'])[-1]})")
     load0 = os.getloadavg()[0]
     run("none", None, 30, args.rate_hz, cfg, args.seed)        # warm-up (imports, OpenCV)
     results: dict[str, list[dict]] = {}
