@@ -10,6 +10,7 @@ from dataclasses import replace
 
 import cv2
 import numpy as np
+import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
@@ -153,6 +154,9 @@ class RecordingStream:
     def set_time(self, *a, **k):
         pass
 
+    def send_columns(self, path, indexes, columns):
+        self.logged.append((path, tuple(columns)))
+
 
 @pytest.mark.parametrize("quiet_s, warnings_expected", [(2.0, 2), (0.5, 6)])
 def test_opposed_warning_once_per_quiet_period(cfg, synthetic, quiet_s, warnings_expected):
@@ -256,3 +260,105 @@ def test_reduced_image_still_spans_the_camera_frame(cfg, synthetic, tmp_path):
     scale = [rb.column("Transform3D:scale").to_pylist() for rb in img["static"]
              if "Transform3D:scale" in rb.schema.names]
     assert scale and scale[0][0][0] == [2.0, 2.0, 1.0]
+
+
+# ---- the plots: samples sent in columns, none lost ------------------------------------------------
+@pytest.mark.parametrize("batch_s", [0.0, 0.25, 60.0])
+def test_every_plot_sample_is_recorded_when_the_run_is_stopped(cfg, synthetic, tmp_path, batch_s):
+    """Ctrl-C part-way: the observer is closed in a `finally`, and every frame seen so far has
+    its image and all its plot samples in the file, whatever the column length (60 s: all of
+    them were still held at the stop)."""
+    camera, recs = synthetic
+    c = {**cfg, "viz": {**cfg["viz"], "plot_batch_s": batch_s}}
+    path = tmp_path / "stopped.rrd"
+    obs = observer.make_observer("none", path, cfg=c, camera=camera, lossless=True)
+    with pytest.raises(KeyboardInterrupt):
+        try:
+            for r in recs:
+                if r.frame_index == 23:
+                    raise KeyboardInterrupt
+                obs.observe(r)
+        finally:
+            obs.close()
+    data = read_rrd(path)
+    seen = recs[:23]
+    frames = list(range(23))
+    assert sorted(column_by_frame(data["world/drone/camera/image"], "EncodedImage:blob")) == frames
+    for name, value in (("inliers", lambda r: r.frontend.n_inliers), ("lambda", lambda r: r.nav.lam),
+                        ("tracked", lambda r: float(r.tracked)), ("goal_distance_m", lambda r: r.goal_distance_m),
+                        ("battery_v", lambda r: r.health["battery_v"])):
+        got = column_by_frame(data[f"metrics/{name}"], "Scalars:scalars")
+        assert sorted(got) == frames, name
+        np.testing.assert_allclose([got[k][0] for k in frames], [value(r) for r in seen], rtol=1e-12, err_msg=name)
+    # each sample sits at its frame's capture time, exactly where the frame's image is
+    def capture_ns(entity):
+        return {f: t for rb in entity["temporal"] for f, t in
+                zip(rb.column("frame").to_pylist(), rb.column("capture_time").cast(pa.int64()).to_pylist())}
+    assert capture_ns(data["metrics/inliers"]) == capture_ns(data["world/drone/camera/image"])
+    names = data["metrics/latency_ms"]["static"][-1].column("SeriesLines:names").to_pylist()[0]
+    lat = column_by_frame(data["metrics/latency_ms"], "Scalars:scalars")
+    assert sorted(lat) == frames
+    np.testing.assert_allclose([lat[k][names.index("track")] for k in frames],
+                               [r.frontend.times_ms["track"] for r in seen], rtol=1e-9)
+
+
+def test_plots_stay_live_while_flying(cfg, synthetic):
+    """With columns of 0.25 s the plot samples leave at least every 0.25 s of capture time (plus
+    a frame), each sample once, before the run ends."""
+    camera, recs = synthetic
+    stream = RecordingStream()
+    lg = RerunLogger(stream, replace(VizParams.from_config(cfg), plot_batch_s=0.25), camera)
+    sent_at = []                                        # frame being logged when inliers were sent
+    for r in recs:
+        before = sum(p == "metrics/inliers" for p, _ in stream.logged)
+        lg.log(r)
+        if sum(p == "metrics/inliers" for p, _ in stream.logged) > before:
+            sent_at.append(r.frame_index)
+    assert sent_at, "no plot sample sent before the end"
+    gaps = np.diff([-1, *sent_at])
+    assert gaps.max() <= round(0.25 * 30) + 1            # 30 Hz records
+    assert recs[-1].frame_index - sent_at[-1] <= round(0.25 * 30) + 1
+    lg.finish()
+    rows = sum(len(cols[0].as_arrow_array()) for p, cols in stream.logged if p == "metrics/inliers")
+    assert rows == len(recs)
+
+
+def test_the_rejected_tracks_shown_at_every_frame_are_that_frames(cfg, synthetic, tmp_path):
+    """Outliers come and go; what the viewer shows at frame k (the latest row at or before k,
+    its latest-at rule) is frame k's outliers, also where frames without any send no row."""
+    camera, recs = synthetic
+    rng = np.random.default_rng(3)
+    with_out = {3, 4, 9, 20, 21}
+    recs = [replace(r, frontend=replace(r.frontend, outliers_px=rng.uniform(0, 400, (k % 3 + 1, 2))
+                                        if r.frame_index in with_out else np.zeros((0, 2))))
+            for k, r in enumerate(recs[:30])]
+    path = tmp_path / "outliers.rrd"
+    obs = observer.make_observer("none", path, cfg=cfg, camera=camera, lossless=True)
+    for r in recs:
+        obs.observe(r)
+    obs.close()
+    rows = column_by_frame(read_rrd(path)["world/drone/camera/outliers"], "Points2D:positions")
+    assert len(rows) < len(recs)                        # frames of none after none send nothing
+    for r in recs:
+        shown = rows[max(f for f in rows if f <= r.frame_index)]
+        np.testing.assert_allclose(np.asarray(shown, float).reshape(-1, 2), r.frontend.outliers_px, atol=1e-3)
+
+
+def test_a_record_that_fails_part_way_keeps_what_was_drawn_at_its_own_frame(cfg, synthetic, tmp_path):
+    """A malformed record (no command) fails in the pose part: its image and features are still
+    recorded at its frame, the viewer counts one error, and the next frame is whole."""
+    camera, recs = synthetic
+    bad = replace(recs[6], cmd_body_mps=None)
+    path = tmp_path / "failed.rrd"
+    obs = observer.make_observer("none", path, cfg=cfg, camera=camera, lossless=True)
+    for r in [*recs[:6], bad, *recs[7:10]]:
+        obs.observe(r)
+    obs.close()
+    assert obs.stats()["errors"] == 1
+    data = read_rrd(path)
+    images = column_by_frame(data["world/drone/camera/image"], "EncodedImage:blob")
+    assert sorted(images) == list(range(10))
+    pos = column_by_frame(data["world/drone/camera/features"], "Points2D:positions")
+    np.testing.assert_allclose(np.asarray(pos[6], float).reshape(-1, 2), recs[6].nav.points_px, atol=1e-3)
+    np.testing.assert_allclose(np.asarray(pos[7], float).reshape(-1, 2), recs[7].nav.points_px, atol=1e-3)
+    assert sorted(column_by_frame(data["world/drone/cmd_vel"], "Arrows3D:vectors")) == [k for k in range(10) if k != 6]

@@ -18,6 +18,12 @@ thread that runs this off the control loop is `ui/observer.py`. Nothing here own
 
 Arrow lengths on the image are `arrow_scale_px` per unit: v̂_g is a unit vector, the feature
 arrow is the low-passed feature action that enters the blend, the command arrow is v (|v| <= 1).
+
+Cost (issue 14: < 3 ms of CPU a frame, all threads): the rows logged every frame are built as
+Arrow arrays by `ui/batches.py` (Rerun's archetype converters cost more than the rows' data),
+the plots' samples leave in columns of `viz.plot_batch_s` (`ui/scalars.py`), everything that
+does not change is static (`log_scene`), and the camera image is JPEG-encoded once per frame
+for every sink of the stream (file and server alike).
 """
 from __future__ import annotations
 
@@ -33,8 +39,22 @@ from groundstation import apf
 from groundstation.camera_model import CameraModel
 from groundstation.navigator import OPPOSED
 from groundstation.records import LoopRecord
+from ui import batches as B
 from ui import entities as E
 from ui import overlays as O
+from ui.scalars import ScalarColumns
+
+
+# Descriptors of the components logged every frame (built as Arrow arrays by ui/batches.py).
+_IMAGE_BLOB = rr.EncodedImage.descriptor_blob()
+_POINTS_POS, _POINTS_RGBA = rr.Points2D.descriptor_positions(), rr.Points2D.descriptor_colors()
+_ARROWS_VEC, _ARROWS_CLASS = rr.Arrows2D.descriptor_vectors(), rr.Arrows2D.descriptor_class_ids()
+_SEG_BUFFER = rr.SegmentationImage.descriptor_buffer()
+_TF_TRANSLATION, _TF_QUAT = rr.Transform3D.descriptor_translation(), rr.Transform3D.descriptor_quaternion()
+_ARROWS3_VEC = rr.Arrows3D.descriptor_vectors()
+_POINTS3_POS = rr.Points3D.descriptor_positions()
+_STRIPS3 = rr.LineStrips3D.descriptor_strips()
+_STRIPS3_RGBA, _STRIPS3_RADII = rr.LineStrips3D.descriptor_colors(), rr.LineStrips3D.descriptor_radii()
 
 
 @dataclass(frozen=True)
@@ -54,6 +74,7 @@ class VizParams:
     image_plane_m: float = 0.3
     floor_max_px: int = 1024
     texture_map_period_s: float = 0.5
+    plot_batch_s: float = 0.25
     queue_size: int = 16
     close_timeout_s: float = 5.0
     worker_nice: int = 5
@@ -72,6 +93,7 @@ class VizParams:
             trajectory_max_points=v["trajectory_max_points"], trajectory_period_s=v["trajectory_period_s"],
             charge_redraw_rad=math.radians(v["charge_redraw_deg"]), opposed_quiet_s=v["opposed_quiet_s"],
             image_plane_m=v["image_plane_m"], texture_map_period_s=v["texture_map_period_s"],
+            plot_batch_s=v["plot_batch_s"],
             floor_max_px=v["floor_max_px"], queue_size=v["queue_size"], worker_nice=v["worker_nice"],
             close_timeout_s=v["close_timeout_s"], theta_cs_hat_rad=math.radians(a["theta_cs_hat_deg"]),
             r_px=a["r_px"], s_px=a["s_px"])
@@ -150,9 +172,10 @@ class RerunLogger:
     """Synchronous logging of records on `stream`; `VizObserver` runs it off the control thread.
 
     Per record: image, features, outliers, field, zones, the three velocities, the drone pose and
-    command, the scalars. Only when they change: the charge map and the θ̂_cs segment (functions
-    of the goal direction alone, redrawn past `charge_redraw_rad`), the waypoints, the trajectory
-    (at most every `trajectory_period_s`)."""
+    command, the scalars (sent in columns of `plot_batch_s`, `ui/scalars.py`). Only when they
+    change: the charge map and the θ̂_cs segment (functions of the goal direction alone, redrawn
+    past `charge_redraw_rad`), the waypoints, the trajectory (at most every
+    `trajectory_period_s`)."""
 
     def __init__(self, stream, params: VizParams, camera: CameraModel, *, floor_image=None,
                  floor_resolution_m=None, floor_origin_m=None, waypoints_xy_m=None):
@@ -171,6 +194,9 @@ class RerunLogger:
         self._track_dirty = False
         self._track_logged_t = -math.inf
         self._goal_logged: np.ndarray | None = None
+        self._health_paths: dict[str, str] = {}   # health key -> its metrics/ path
+        self._outliers_shown = True          # so the first frame logs its (maybe empty) outliers
+        self._goal_unturned = b""            # bytes of the last goal found not to have turned
         self._last_state = None
         self._last_status = None
         self._opposed_logged_t = -math.inf
@@ -181,6 +207,9 @@ class RerunLogger:
         self._plan_logged_t = -math.inf
         self._plan_blind = None
         self._stages: list[str] = []      # latency series, in their order on the LATENCY entity
+        self._plots = ScalarColumns(params.plot_batch_s)   # every plot sample, sent in columns
+        self._rows = B.Rows()               # this record's rows, sent together at its end
+        self._frame, self._t_s = 0, 0.0    # of the record being logged: where its samples go
         self.dropped = 0          # set by the observer, logged as metrics/viz_dropped
         self._dropped_logged = -1
         self.last_log_ms = float("nan")
@@ -195,21 +224,26 @@ class RerunLogger:
     def log(self, rec: LoopRecord) -> None:
         t0 = time.perf_counter()
         r = self.rec
-        r.set_time("frame", sequence=int(rec.frame_index))
-        r.set_time("capture_time", duration=float(rec.t_s))
-        if rec.image is None and rec.frontend is None:
-            # A step between frames, sent for its events (e.g. ARRIVED on a mocap pose): it carries
-            # the last frame's index, so it must not overwrite that frame's rows (camera view,
-            # pose, metrics), and it knows nothing of tracking.
-            self._log_waypoints(rec)
-            self._log_text(rec, with_frame=False)
-        else:
-            self._log_camera(rec)
-            self._log_pose(rec)
-            self._log_plan(rec)
-            self._log_waypoints(rec)
-            self._log_metrics(rec)
-            self._log_text(rec)
+        self._frame, self._t_s = int(rec.frame_index), float(rec.t_s)
+        B.set_frame_time(r, self._frame, self._t_s)
+        try:
+            if rec.image is None and rec.frontend is None:
+                # A step between frames, sent for its events (e.g. ARRIVED on a mocap pose): it
+                # carries the last frame's index, so it must not overwrite that frame's rows
+                # (camera view, pose, metrics), and it knows nothing of tracking.
+                self._log_waypoints(rec)
+                self._log_text(rec, with_frame=False)
+            else:
+                self._log_camera(rec)
+                self._log_pose(rec)
+                self._log_plan(rec)
+                self._log_waypoints(rec)
+                self._log_metrics(rec)
+                if self._plots.due(self._t_s):
+                    self._plots.flush(r)
+                self._log_text(rec)
+        finally:                            # what was built, at this record's time, even if a part failed
+            self._rows.send(r)
         self.last_log_ms = (time.perf_counter() - t0) * 1e3
 
     def _log_camera(self, rec: LoopRecord) -> None:
@@ -222,52 +256,58 @@ class RerunLogger:
                 img = cv2.resize(img, None, fx=p.image_scale, fy=p.image_scale, interpolation=cv2.INTER_AREA)
             ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, p.jpeg_quality])
             if ok:
-                r.log(E.IMAGE, rr.EncodedImage.from_fields(blob=jpg.reshape(-1)))
+                self._rows.add(E.IMAGE, B.blob(_IMAGE_BLOB, jpg))
 
         # features coloured by charge (no navigation step: all neutral); rejected tracks grey
         if nav is not None:
-            pts, colors = nav.points_px, O.charge_colors(nav.q)
+            pts, colors = nav.points_px, O.charge_colors_packed(nav.q)
         elif fe is not None:
             pts = fe.inliers_px
-            colors = np.tile(O.NEUTRAL_RGB, (len(pts), 1))
+            colors = O.charge_colors_packed(np.zeros(len(pts)))
         else:
-            pts, colors = np.zeros((0, 2)), np.zeros((0, 3), np.uint8)
-        r.log(E.FEATURES, rr.Points2D.from_fields(positions=pts, colors=O.pack_rgba(colors)))
-        r.log(E.OUTLIERS, rr.Points2D.from_fields(positions=fe.outliers_px if fe is not None else np.zeros((0, 2))))
+            pts, colors = np.zeros((0, 2)), np.zeros(0, np.uint32)
+        self._rows.add(E.FEATURES, B.vec2(_POINTS_POS, pts), B.rgba(_POINTS_RGBA, colors))
+        outliers = fe.outliers_px if fe is not None else np.zeros((0, 2))
+        if len(outliers) or self._outliers_shown:     # none after none: the view already shows none
+            self._rows.add(E.OUTLIERS, B.vec2(_POINTS_POS, outliers))
+            self._outliers_shown = len(outliers) > 0
 
         # field map and zones (Fig. 5c); the charge map (Fig. 5b) depends on the goal alone
         g = np.asarray(nav.goal_dir_img, float) if nav is not None else np.zeros(2)
         f_map = apf.field_map(pts if nav is not None else np.zeros((0, 2)), g, self._field_grid,
                               p.theta_cs_hat_rad, p.r_px, p.s_px)
         zones = O.zones_from_field(f_map, g)
-        r.log(E.FIELD, rr.Arrows2D.from_fields(vectors=O.field_arrows(f_map, self._field_len_px), class_ids=zones))
-        r.log(E.ZONES, rr.SegmentationImage.from_fields(buffer=zones.tobytes()))
-        if O.goal_turned(g, self._goal_logged, p.charge_redraw_rad):
+        self._rows.add(E.FIELD, B.vec2(_ARROWS_VEC, O.field_arrows(f_map, self._field_len_px)),
+              B.class_ids(_ARROWS_CLASS, zones))
+        self._rows.add(E.ZONES, B.blob(_SEG_BUFFER, zones))
+        g_key = g.tobytes()                 # the goal rarely changes between frames: skip the test then
+        if g_key != self._goal_unturned and O.goal_turned(g, self._goal_logged, p.charge_redraw_rad):
             q_map = O.charge_map(self._w, self._h, p.charge_cols, p.charge_rows, g, self._center, p.theta_cs_hat_rad)
             r.log(E.CHARGE, rr.DepthImage(q_map, meter=1.0, colormap="viridis", depth_range=[0.0, 1.0]))
             r.log(E.SEGMENT, rr.LineStrips2D([O.segment_strip(self._center, g, p.theta_cs_hat_rad, p.r_px + p.s_px)],
                                              colors=[O.SEGMENT_RGBA], radii=1.0, labels=["θ̂_cs neutral"]))
             self._goal_logged = g.copy()
+        self._goal_unturned = g_key         # now it has not turned from the goal drawn
 
         # the three velocities at p_c, one entity (origins, colours and labels are static)
         vel = np.zeros((3, 2))
         vel[0] = g
         if nav is not None:
             vel[1], vel[2] = nav.v_f_filtered_img, nav.v_img
-        r.log(E.VELOCITY, rr.Arrows2D.from_fields(vectors=vel * p.arrow_scale_px))
+        self._rows.add(E.VELOCITY, B.vec2(_ARROWS_VEC, vel * p.arrow_scale_px))
 
     def _log_pose(self, rec: LoopRecord) -> None:
         r = self.rec
         pose = rec.pose_true if rec.pose_true is not None else rec.pose_est
         if pose is not None:
-            r.log(E.DRONE, rr.Transform3D.from_fields(translation=np.asarray(pose.position_m, float),
-                                                      quaternion=np.asarray(pose.quat_xyzw, float)))
+            self._rows.add(E.DRONE, B.vec3(_TF_TRANSLATION, pose.position_m), B.quat(_TF_QUAT, pose.quat_xyzw))
             cmd = np.asarray(rec.cmd_body_mps, float).reshape(-1)[:2]
-            r.log(E.CMD_VEL, rr.Arrows3D.from_fields(vectors=[[cmd[0], cmd[1], 0.0]]))
+            self._rows.add(E.CMD_VEL, B.vec3(_ARROWS3_VEC, (cmd[0], cmd[1], 0.0)))
             self._track_dirty |= self._track.add(pose.position_m, bool(rec.tracked))
         if (rec.pose_true is not None and rec.pose_est is not None
+                and rec.pose_true is not rec.pose_est
                 and not np.allclose(rec.pose_true.position_m, rec.pose_est.position_m, atol=1e-6)):
-            r.log(E.ESTIMATE, rr.Points3D.from_fields(positions=[rec.pose_est.position_m]))
+            self._rows.add(E.ESTIMATE, B.vec3(_POINTS3_POS, rec.pose_est.position_m))
             self._track_dirty |= self._track_est.add(rec.pose_est.position_m)
         flag_changed = self._last_tracked is not None and rec.tracked != self._last_tracked
         if self._track_dirty and (flag_changed or rec.t_s - self._track_logged_t >= self.p.trajectory_period_s):
@@ -276,7 +316,8 @@ class RerunLogger:
 
     def _log_trajectory(self) -> None:
         strips, colors, radii = O.trajectory_strips(self._track, self._track_est)
-        self.rec.log(E.TRAJECTORY, rr.LineStrips3D(strips, colors=colors, radii=radii))
+        self._rows.add(E.TRAJECTORY, B.strips3(_STRIPS3, strips),
+              B.rgba(_STRIPS3_RGBA, O.pack_rgba(colors) if colors else []), B.floats(_STRIPS3_RADII, radii))
         self._track_dirty = False
 
     def _log_plan(self, rec: LoopRecord) -> None:
@@ -331,7 +372,7 @@ class RerunLogger:
             return
         if not math.isfinite(v):
             return
-        self.rec.log(path, rr.Scalars.from_fields(scalars=v))
+        self._plots.add(path, self._frame, self._t_s, v)
 
     def _log_metrics(self, rec: LoopRecord) -> None:
         nav, fe = rec.nav, rec.frontend
@@ -356,7 +397,10 @@ class RerunLogger:
         self._log_latency(stages)
         for key, value in (rec.health or {}).items():
             if isinstance(value, (int, float)) and not isinstance(value, bool):
-                self._scalar(E.metric(E.metric_name(key)), value)
+                path = self._health_paths.get(key)
+                if path is None:
+                    path = self._health_paths[key] = E.metric(E.metric_name(key))
+                self._scalar(path, value)
 
     def _log_latency(self, stages: dict) -> None:
         """Every stage's latency [ms] in one call: a series per stage of the LATENCY entity, in
@@ -374,7 +418,7 @@ class RerunLogger:
             except (TypeError, ValueError):
                 v = 0.0
             vals[i] = v if math.isfinite(v) else 0.0
-        self.rec.log(E.LATENCY, rr.Scalars.from_fields(scalars=vals))
+        self._plots.add(E.LATENCY, self._frame, self._t_s, vals)
 
     def _log_text(self, rec: LoopRecord, with_frame: bool = True) -> None:
         lines: list[tuple[str, str]] = []
@@ -403,11 +447,14 @@ class RerunLogger:
             self.rec.log(E.LOG, rr.TextLog(text, level=level))
 
     def finish(self) -> None:
-        """Log what was held back (the last trajectory points) before the stream closes."""
+        """Log what was held back (the plots' last samples, the last trajectory points, the
+        texture map) before the stream closes."""
+        self._plots.flush(self.rec)
         if self._track_dirty:
             self._log_trajectory()
         if self._map_pending is not None:
             self._log_texture_map()
+        self._rows.send(self.rec)
 
     def log_message(self, text: str, level: str = "INFO") -> None:
         self.rec.log(E.LOG, rr.TextLog(text, level=level))
