@@ -147,6 +147,15 @@ class AnalogLink:
         self._one = np.ones((1, 1), np.float32)
         self._state: dict[str, dict] = {}
 
+    def get_state(self) -> dict:
+        """What transmitting advances (its generator, each fault's state): a process that
+        transmitted in this link's place hands it back with `set_state` (sim_pipeline)."""
+        return {"rng": self._rng.bit_generator.state, "faults": self._state}
+
+    def set_state(self, state: dict) -> None:
+        self._rng.bit_generator.state = state["rng"]
+        self._state = state["faults"]
+
     # ---- the pieces ----------------------------------------------------------------------
     def _static(self, std: float) -> tuple[np.ndarray, np.ndarray | None]:
         """Band-limited static: (luma (H, W), colour (H, W, 2) or None) float32, zero mean."""

@@ -451,14 +451,12 @@ class SimCamera:
     def render_state(self) -> dict:
         """What rendering advances (noise and link generators, the picture a repeat shows,
         `last_truth`): a render child hands it back (`set_render_state`) when it stops."""
-        link = self._link              # its generator and its faults' state (analog.py)
-        return {"noise": self._noise_rng.bit_generator.state, "link": link._rng.bit_generator.state,
-                "link_state": link._state, "last_image": self._last_image, "last_truth": self.last_truth}
+        return {"noise": self._noise_rng.bit_generator.state, "link": self._link.get_state(),
+                "last_image": self._last_image, "last_truth": self.last_truth}
 
     def set_render_state(self, state: dict) -> None:
         self._noise_rng.bit_generator.state = state["noise"]
-        self._link._rng.bit_generator.state = state["link"]
-        self._link._state = state["link_state"]
+        self._link.set_state(state["link"])
         self._last_image, self.last_truth = state["last_image"], state["last_truth"]
 
     def start_process_pipeline(self, pipeline) -> None:
