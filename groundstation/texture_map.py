@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from groundstation.camera_model import CameraModel
+from groundstation.odometry import floor_points
 
 UNSEEN, PLAIN, TEXTURED = 0, 1, 2
 CLASS_NAMES = {UNSEEN: "unseen", PLAIN: "plain", TEXTURED: "textured"}
@@ -124,7 +125,7 @@ class TextureMap:
         self._cx, self._cy = x0 + (jj + 0.5) * res, y0 + (ii + 0.5) * res      # cell centres
         self.version = 0
         self._snapshot: MapSnapshot | None = None
-        self._camera: tuple[CameraModel, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._camera: tuple[CameraModel, np.ndarray] | None = None     # (camera, its footprint)
         self.frames = 0
 
     # ---- geometry ------------------------------------------------------------------------
@@ -150,19 +151,11 @@ class TextureMap:
                         [d, h - d], [d, h / 2]])
         return camera.undistort_points(raw)
 
-    def _floor_xy(self, camera: CameraModel, points_px: np.ndarray, R: np.ndarray, height_m: float):
-        """`odometry.floor_points` (the same rays, the same plane) with the camera's inverse
-        intrinsics cached: undistorted pixels (N, 2) -> (floor points relative to the camera
-        (N, 2) {W} [m], valid (N,))."""
+    def _footprint(self, camera: CameraModel) -> np.ndarray:
+        """`footprint_px` of `camera`, computed once per camera."""
         if self._camera is None or self._camera[0] is not camera:
-            self._camera = (camera, np.linalg.inv(camera.K), camera.R_cam_from_body.T,
-                            self.footprint_px(camera, FOOTPRINT_INSET_PX))
-        _, K_inv, R_body_from_cam, _ = self._camera
-        rays = (R @ R_body_from_cam @ K_inv) @ np.vstack([points_px.T, np.ones(len(points_px))])
-        down = -rays[2]
-        valid = down > 1e-3
-        scale = np.where(valid, height_m / np.where(valid, down, 1.0), 0.0)
-        return (rays[:2] * scale).T, valid
+            self._camera = (camera, self.footprint_px(camera, FOOTPRINT_INSET_PX))
+        return self._camera[1]
 
     # ---- the update ----------------------------------------------------------------------
     def update(self, camera: CameraModel, position_xy_m, R_world_from_body, height_m: float,
@@ -177,10 +170,8 @@ class TextureMap:
         R = np.asarray(R_world_from_body, float)
         inl = np.asarray(inliers_px, float).reshape(-1, 2)
         rej = np.asarray(rejected_px, float).reshape(-1, 2)
-        if self._camera is None or self._camera[0] is not camera:
-            self._floor_xy(camera, np.zeros((0, 2)), R, height_m)          # caches the camera
-        fp = self._camera[3]
-        rel, valid = self._floor_xy(camera, np.vstack([fp, inl, rej]), R, height_m)   # one projection
+        fp = self._footprint(camera)
+        rel, valid = floor_points(np.vstack([fp, inl, rej]), camera, R, height_m)   # one projection
         k = len(fp)
         if not valid[:k].all():               # a corner ray misses the floor (tilted far): skip the frame
             return False

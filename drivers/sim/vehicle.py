@@ -134,7 +134,7 @@ class SimVehicle:
                                   yaw_rad=math.radians(yaw_deg))
         self._rng = np.random.default_rng(seed)
         self._dist = (0.0, 0.0)
-        self._cmd_v_body = np.zeros(2)
+        self._cmd_v_body = (0.0, 0.0)
         self._cmd_z_m = z_m
         self._cmd_yaw_rate = 0.0
         self._control_yaw_error = 0.0          # controller's yaw minus the true yaw [rad]
@@ -146,7 +146,7 @@ class SimVehicle:
                       yaw_rate_dps: float = 0.0, control_yaw_rad: float | None = None) -> None:
         """Hover setpoint: horizontal velocity in the body axes of `control_yaw_rad` (the
         firmware's estimated yaw; None = the true yaw), height `z_m`, yaw rate."""
-        self._cmd_v_body = np.array([vx_body_mps, vy_body_mps], float)
+        self._cmd_v_body = (float(vx_body_mps), float(vy_body_mps))
         self._cmd_z_m = float(z_m)
         self._cmd_yaw_rate = math.radians(yaw_rate_dps)
         self._control_yaw_error = 0.0 if control_yaw_rad is None else _wrap(control_yaw_rad - self.state.yaw_rad)
@@ -207,7 +207,7 @@ class SimVehicle:
             if st.mode == "hover":
                 yaw_c = st.yaw_rad + self._control_yaw_error       # the controller's axes
                 c, s = math.cos(yaw_c), math.sin(yaw_c)
-                vb0, vb1 = float(self._cmd_v_body[0]), float(self._cmd_v_body[1])
+                vb0, vb1 = self._cmd_v_body
                 cx, cy = c * vb0 - s * vb1, s * vb0 + c * vb1
                 speed = math.sqrt(cx * cx + cy * cy)
                 if speed > p.max_speed_mps:
