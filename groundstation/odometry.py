@@ -117,6 +117,15 @@ def project_floor(rel_xy_m: np.ndarray, camera: CameraModel, R_world_from_body: 
     return uv[:2].T
 
 
+def _median(a: np.ndarray):
+    """`np.median(a, axis=0)` of a (N, ...) array without NaNs, N >= 1: the same values (the
+    middle one, or the mean of the middle two: (a + b) / 2 as np.mean takes it), by one sort,
+    ~10x cheaper for the ~100 inliers of a frame."""
+    s = np.sort(a, axis=0)
+    m = len(s) // 2
+    return s[m].copy() if len(s) % 2 else (s[m - 1] + s[m]) / 2.0
+
+
 def _distance_px(a_px: np.ndarray, b_px: np.ndarray) -> np.ndarray:
     """Row-wise distance (N,) between two (N, 2) point sets."""
     d = a_px - b_px
@@ -135,7 +144,7 @@ def estimate_translation(prev_px, cur_px, camera: CameraModel, R_prev: np.ndarra
     if not ok.any():
         return np.zeros(2), np.zeros(n, bool), np.full(n, np.inf)
     d = P0 - P1                                       # c_k - c_{k-1} per inlier
-    delta = np.median(d[ok], axis=0)
+    delta = _median(d[ok])
     for _ in range(2):                                # refine on the agreeing inliers
         res = _distance_px(project_floor(P0 - delta, camera, R_cur, h_cur_m), cur)
         res = np.where(ok & np.isfinite(res), res, np.inf)
@@ -311,7 +320,7 @@ class PlanarOdometry:
                                                      p.max_residual_px)
             n_agree = int(agree.sum())
             finite = res[np.isfinite(res)]
-            residual = float(np.median(finite)) if len(finite) else float("inf")
+            residual = float(_median(finite)) if len(finite) else float("inf")
             speed = float(np.hypot(*delta)) / dt
             tracked = (n_agree >= p.min_inliers and n_agree >= p.min_agree_frac * n
                        and speed <= p.max_speed_mps)
@@ -326,7 +335,7 @@ class PlanarOdometry:
                         and speed2 <= p.max_speed_mps):
                     delta, n_agree, speed, tracked = d2, n_agree2, speed2, True
                     finite = res2[np.isfinite(res2)]
-                    residual = float(np.median(finite)) if len(finite) else float("inf")
+                    residual = float(_median(finite)) if len(finite) else float("inf")
         first = self._prev_att is None
         if first:                               # nothing to chain to yet: not a loss
             self._p = self._p + self._v * max(dt, 0.0)

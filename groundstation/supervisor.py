@@ -164,9 +164,10 @@ class Supervisor:
             w.popleft()
         if not w or inp.t_s - w[0][0] < 0.95 * p.stall_time_s:
             return False
-        xy = np.array([(s[1], s[2]) for s in w])
-        spread = float(np.max(np.hypot(*(xy - xy[0]).T)))
-        opposed = np.mean([s[3] for s in w])
+        n = len(w)
+        x, y = np.fromiter((s[1] for s in w), float, n), np.fromiter((s[2] for s in w), float, n)
+        spread = float(np.max(np.hypot(x - x[0], y - y[0])))
+        opposed = sum(s[3] for s in w) / n
         now = spread < p.stall_radius_m and opposed >= p.stall_opposed_frac
         new = now and not self._stalled
         if not now and spread >= p.stall_radius_m:

@@ -90,15 +90,13 @@ def points_in_convex(poly_xy: np.ndarray, pts_xy: np.ndarray) -> np.ndarray:
 
 
 def _inside_convex(poly_xy: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """`points_in_convex` for grids of points x, y (same shape): a half-plane test per edge."""
+    """`points_in_convex` for grids of points x, y (same shape): a half-plane test per edge,
+    all edges in one array operation (K, ...)."""
     a = poly_xy
-    e = np.roll(a, -1, axis=0) - a
-    pos = neg = None
-    for (ax, ay), (ex, ey) in zip(a, e):
-        c = ex * (y - ay) - ey * (x - ax)
-        pos = c >= 0 if pos is None else pos & (c >= 0)
-        neg = c <= 0 if neg is None else neg & (c <= 0)
-    return pos | neg
+    e = np.concatenate((a[1:], a[:1])) - a                 # edges (K, 2), as np.roll(a, -1) - a
+    sh = (len(a),) + (1,) * x.ndim
+    c = e[:, 0].reshape(sh) * (y - a[:, 1].reshape(sh)) - e[:, 1].reshape(sh) * (x - a[:, 0].reshape(sh))
+    return (c >= 0).all(axis=0) | (c <= 0).all(axis=0)
 
 
 class TextureMap:
@@ -165,37 +163,39 @@ class TextureMap:
         if not (math.isfinite(height_m) and height_m > 0):
             return False
         c = np.asarray(position_xy_m, float).reshape(2)
-        if not np.all(np.isfinite(c)):
+        if not (math.isfinite(c[0]) and math.isfinite(c[1])):
             return False
-        R = np.asarray(R_world_from_body, float)
         inl = np.asarray(inliers_px, float).reshape(-1, 2)
         rej = np.asarray(rejected_px, float).reshape(-1, 2)
         fp = self._footprint(camera)
-        rel, valid = floor_points(np.vstack([fp, inl, rej]), camera, R, height_m)   # one projection
+        rel, valid = floor_points(np.concatenate((fp, inl, rej)), camera, np.asarray(R_world_from_body, float),
+                                  height_m)                                          # one projection
         k = len(fp)
         if not valid[:k].all():               # a corner ray misses the floor (tilted far): skip the frame
             return False
         xy = rel + c
-        poly = xy[:k]
         self.frames += 1
-        res = self.resolution_m
+        res, origin = self.resolution_m, self.origin_xy_m
+        ny, nx = self.shape
         # cells whose centres lie in the footprint: test only its bounding box, which is also
         # where classes can change (grown to any point that fell in the inset border)
         every = xy[valid]
-        lo = np.floor((every.min(axis=0) - self.origin_xy_m) / res).astype(int)
-        hi = np.floor((every.max(axis=0) - self.origin_xy_m) / res).astype(int)
+        lo = np.floor((every.min(axis=0) - origin) / res).astype(int).tolist()
+        hi = np.floor((every.max(axis=0) - origin) / res).astype(int).tolist()
         j0, i0 = max(lo[0], 0), max(lo[1], 0)
-        j1, i1 = min(hi[0], self.shape[1] - 1), min(hi[1], self.shape[0] - 1)
+        j1, i1 = min(hi[0], nx - 1), min(hi[1], ny - 1)
         if j1 < j0 or i1 < i0:
             return False
-        cx, cy = self._cx[i0:i1 + 1, j0:j1 + 1], self._cy[i0:i1 + 1, j0:j1 + 1]
-        self.seen[i0:i1 + 1, j0:j1 + 1] += _inside_convex(poly, cx, cy)
-        for sel, acc in ((slice(k, k + len(inl)), self._hits_p), (slice(k + len(inl), None), self._rej_p)):
-            pts = xy[sel][valid[sel]]
-            if len(pts):
-                ij = np.floor((pts - self.origin_xy_m) / res).astype(np.int64)
-                ok = (ij[:, 0] >= 0) & (ij[:, 0] < self.shape[1]) & (ij[:, 1] >= 0) & (ij[:, 1] < self.shape[0])
-                np.add.at(acc, (ij[ok, 1] + 1, ij[ok, 0] + 1), 1.0)
+        box = (slice(i0, i1 + 1), slice(j0, j1 + 1))
+        self.seen[box] += _inside_convex(xy[:k], self._cx[box], self._cy[box])
+        if len(xy) > k:                       # each inlier / rejected corner counts in its cell
+            ij = np.floor((xy[k:] - origin) / res).astype(np.int64)
+            ok = valid[k:] & (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
+            n_inl = len(inl)
+            for acc, rows in ((self._hits_p, slice(0, n_inl)), (self._rej_p, slice(n_inl, None))):
+                sel = ij[rows][ok[rows]]
+                if len(sel):
+                    np.add.at(acc, (sel[:, 1] + 1, sel[:, 0] + 1), 1.0)
         return self._classify(i0, i1 + 1, j0, j1 + 1)
 
     def _classify(self, i0: int, i1: int, j0: int, j1: int) -> bool:
@@ -207,9 +207,10 @@ class TextureMap:
         rows = a[:, :-2] + a[:, 1:-1] + a[:, 2:]           # 3 x 3 sums, separable
         s, hh, r = rows[:, :, :-2] + rows[:, :, 1:-1] + rows[:, :, 2:]
         tex = (self.hits[i0:i1, j0:j1] >= 1) & (hh >= p.textured_rate * np.maximum(s, 1)) & (hh >= r)
-        new = np.where(tex, TEXTURED, np.where(self.seen[i0:i1, j0:j1] >= p.plain_min_frames, PLAIN, UNSEEN))
+        new = (self.seen[i0:i1, j0:j1] >= p.plain_min_frames).view(np.uint8) * np.uint8(PLAIN)   # else UNSEEN
+        new[tex] = TEXTURED
         old = self.classes[i0:i1, j0:j1]
-        if np.array_equal(new, old):
+        if not (new != old).any():
             return False
         old[...] = new
         self.version += 1
