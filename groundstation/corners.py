@@ -146,17 +146,23 @@ class CornerDetector:
                 self._cell_id[v0 + 1:v1 - 1, u0 + 1:u1 - 1] = c
         self._tau = np.zeros(self._n_cells, np.float32)
         self._thr_floor = np.full(self._n_cells, np.inf, np.float32)
-        self._thr_floor[[c for c, _, _ in self._inner]] = self._floor
+        self._inner_cells = np.array([c for c, _, _ in self._inner], np.intp)
+        self._thr_floor[self._inner_cells] = self._floor
+        self._rim = np.flatnonzero(self._cell_id.ravel() == _EXCLUDED[dtype])   # rims and tiny cells
         self._mask = np.zeros((h, w), np.uint8)     # rims and the frame's border stay 0
         self._dilated = np.empty((h, w), np.float32)
         self._eig = np.empty((h, w), np.float32)
         # The response and the mask are the same buffers every frame: their cell views too.
         self._views = [(c, self._eig[r, q], self._mask[r, q]) for c, r, q in self._inner]
 
+    def _floor_binds(self, e_max: float) -> bool:
+        """Whether quality x e_max is below the absolute floor (then it binds in every cell)."""
+        return bool(np.nextafter(np.float32(self.quality_level * float(e_max)), np.float32(np.inf)) <= self._floor)
+
     def _thresholds(self, E: np.ndarray) -> np.ndarray:
         """Per cell: strictly above quality x the cell's strongest response, and >= the floor."""
         up = np.float32(np.inf)
-        if np.nextafter(np.float32(self.quality_level * float(E.max())), up) <= self._floor:
+        if self._floor_binds(E.max()):
             return self._thr_floor                   # usual case: the floor binds in every cell
         thr = np.full(self._n_cells, np.inf, np.float32)
         for c, (v0, v1, u0, u1) in enumerate(self._cells):
@@ -175,18 +181,20 @@ class CornerDetector:
             keep &= e >= Ef.take(flat + off)
         return keep
 
-    def _candidates(self, E: np.ndarray, tau: list) -> tuple[np.ndarray, np.ndarray, list]:
+    def _candidates(self, E: np.ndarray, tau: list) -> tuple[np.ndarray, np.ndarray, list, float]:
         """Local maxima off the rims with E >= tau of their cell, by cell, strongest first (the
-        later pixel first among equals, as OpenCV): flat indices (N,), responses (N,), and
-        where each cell's run starts (cells + 1)."""
+        later pixel first among equals, as OpenCV): flat indices (N,), responses (N,), where
+        each cell's run starts (cells + 1), and the largest response off the rims that is >= tau
+        of its cell (0 if none)."""
         for c, e_cell, m_cell in self._views:   # views of E (= self._eig) and of the mask
             cv2.compare(e_cell, tau[c], cv2.CMP_GE, dst=m_cell)
         nz = cv2.findNonZero(self._mask)
         if nz is None:
-            return np.zeros(0, np.int64), np.zeros(0, np.float32), [0] * (self._n_cells + 1)
+            return np.zeros(0, np.int64), np.zeros(0, np.float32), [0] * (self._n_cells + 1), 0.0
         uv = nz.reshape(-1, 2)[::-1]            # findNonZero is row-major: reversed, later first
         flat = uv[:, 1].astype(np.int64) * E.shape[1] + uv[:, 0]
         e = E.ravel().take(flat)
+        e_top = float(e.max())
         keep = self._local_maxima(E, flat, e)
         flat, e = flat[keep], e[keep]
         cid = self._cell_id.ravel().take(flat)
@@ -196,7 +204,7 @@ class CornerDetector:
         order = np.argsort(cid - e.astype(np.float64), kind="stable")
         cid = cid.take(order)
         starts = np.searchsorted(cid, np.arange(self._n_cells + 1)).tolist()
-        return flat.take(order), e.take(order), starts
+        return flat.take(order), e.take(order), starts, e_top
 
     def _cell_exact(self, c: int, E: np.ndarray, thr: float) -> tuple[list, list]:
         """Candidates of cell c alone at its exact threshold: flat indices, responses, strongest first."""
@@ -241,33 +249,27 @@ class CornerDetector:
 
     def select(self, E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The second half of `detect`: the corners chosen from `response`'s result."""
-        w = E.shape[1]
-        thr = self._thresholds(E)
+        # Thresholds: the floor, unless quality x the frame's strongest response is above it. The
+        # candidates at the floor's thresholds bound that response without a full-frame pass: a
+        # pixel off the rims that is not one is below its cell's tau.
+        thr = self._thr_floor
         tau = np.maximum(thr, self._tau)
-        thr_l, tau_l = thr.tolist(), tau.tolist()
-        flat, e, starts = self._candidates(E, tau_l)
-        F, vals = flat.tolist(), e.tolist()
-        k, md = self.per_cell, self.min_distance_px
-        sel_f: list = []
-        sel_e: list = []
-        for c in range(self._n_cells):
-            s0, s1 = starts[c], starts[c + 1]
-            taken, seen = _greedy(F, w, s0, s1, k, md)
-            if len(taken) < k and tau_l[c] > thr_l[c]:        # ran out above the provisional one
-                self.redone_cells += 1
-                cf, ce = self._cell_exact(c, E, thr_l[c])
-                taken, seen = _greedy(cf, w, 0, len(cf), k, md)
-                self._tau[c] = self._next_tau(ce, 0, len(ce), len(taken), seen, thr_l[c], thr_l[c])
-                sel_f += [cf[i] for i in taken]
-                sel_e += [ce[i] for i in taken]
-                continue
-            self._tau[c] = self._next_tau(vals, s0, s1, len(taken), seen, tau_l[c], thr_l[c])
-            sel_f += [F[i] for i in taken]
-            sel_e += [vals[i] for i in taken]
-        if not sel_f:
+        tau_l = tau.tolist()
+        flat, e, starts, e_top = self._candidates(E, tau_l)
+        bound = max(e_top, float(E.ravel().take(self._rim).max()) if len(self._rim) else 0.0,
+                    float(tau.take(self._inner_cells).max()) if len(self._inner_cells) else 0.0)
+        if not self._floor_binds(bound):
+            thr = self._thresholds(E)
+            if thr is not self._thr_floor:
+                tau = np.maximum(thr, self._tau)
+                tau_l = tau.tolist()
+                flat, e, starts, _ = self._candidates(E, tau_l)
+        return self._select_loop(E, thr.tolist(), tau_l, flat, e, starts)
+
+    def _finish(self, f: np.ndarray, eig: np.ndarray, w: int) -> tuple[np.ndarray, np.ndarray]:
+        """The corners taken, in cell order: the strongest `max_features` of them as points."""
+        if len(f) == 0:
             return np.zeros((0, 1, 2), np.float32), np.zeros(0)
-        f = np.array(sel_f)
-        eig = np.array(sel_e, np.float64)
         if len(f) > self.max_features:          # grid: the cells' ceil share can exceed the budget
             keep = np.argsort(-eig, kind="stable")[: self.max_features]
             f, eig = f[keep], eig[keep]
@@ -275,3 +277,72 @@ class CornerDetector:
         pts[:, 0, 0] = f % w
         pts[:, 0, 1] = f // w
         return pts, eig
+
+    def _redo(self, c: int, E: np.ndarray, thr: float) -> tuple[list, list]:
+        """Cell c alone at its exact threshold (it ran out above its provisional one): the flat
+        indices and responses of its corners, and its provisional threshold for the next frame."""
+        self.redone_cells += 1
+        cf, ce = self._cell_exact(c, E, thr)
+        taken, seen = _greedy(cf, E.shape[1], 0, len(cf), self.per_cell, self.min_distance_px)
+        self._tau[c] = self._next_tau(ce, 0, len(ce), len(taken), seen, thr, thr)
+        return [cf[i] for i in taken], [ce[i] for i in taken]
+
+    def _select_loop(self, E, thr_l, tau_l, flat, e, starts) -> tuple[np.ndarray, np.ndarray]:
+        """The greedy cell by cell (`_greedy`; inlined for few corners a cell, the grid's case)."""
+        w = E.shape[1]
+        F, vals = flat.tolist(), e.tolist()
+        k, md = self.per_cell, self.min_distance_px
+        if k > 16 or md <= 0:
+            return self._select_cells(E, thr_l, tau_l, F, vals, starts)
+        d2 = md * md
+        sel_f: list = []
+        sel_e: list = []
+        next_tau = self._tau.tolist()
+        for c in range(self._n_cells):
+            s0, s1 = starts[c], starts[c + 1]
+            taken: list = []                         # _greedy's first branch, inlined
+            seen = s1 - s0
+            for i in range(s0, s1):
+                y, x = divmod(F[i], w)
+                for a, b in taken:
+                    dx, dy = x - a, y - b
+                    if dx * dx + dy * dy < d2:
+                        break
+                else:
+                    taken.append((x, y))
+                    sel_f.append(F[i])
+                    sel_e.append(vals[i])
+                    if len(taken) == k:
+                        seen = i + 1 - s0
+                        break
+            n = len(taken)
+            if n < k and tau_l[c] > thr_l[c]:           # ran out above the provisional one
+                if n:
+                    del sel_f[-n:], sel_e[-n:]
+                f_c, e_c = self._redo(c, E, thr_l[c])
+                next_tau[c] = float(self._tau[c])
+                sel_f += f_c
+                sel_e += e_c
+                continue
+            next_tau[c] = self._next_tau(vals, s0, s1, n, seen, tau_l[c], thr_l[c])
+        self._tau[:] = next_tau
+        return self._finish(np.array(sel_f, np.int64), np.array(sel_e, np.float64), w)
+
+    def _select_cells(self, E, thr_l, tau_l, F, vals, starts) -> tuple[np.ndarray, np.ndarray]:
+        """The greedy cell by cell in Python (global selection, many corners per cell)."""
+        w = E.shape[1]
+        k, md = self.per_cell, self.min_distance_px
+        sel_f: list = []
+        sel_e: list = []
+        for c in range(self._n_cells):
+            s0, s1 = starts[c], starts[c + 1]
+            taken, seen = _greedy(F, w, s0, s1, k, md)
+            if len(taken) < k and tau_l[c] > thr_l[c]:        # ran out above the provisional one
+                f_c, e_c = self._redo(c, E, thr_l[c])
+                sel_f += f_c
+                sel_e += e_c
+                continue
+            self._tau[c] = self._next_tau(vals, s0, s1, len(taken), seen, tau_l[c], thr_l[c])
+            sel_f += [F[i] for i in taken]
+            sel_e += [vals[i] for i in taken]
+        return self._finish(np.array(sel_f, np.int64), np.array(sel_e, np.float64), w)
