@@ -160,9 +160,12 @@ class SimCamera:
         self._latency_rng = np.random.default_rng(latency_ss)
         self._fault_rng = np.random.default_rng(fault_ss)      # dropout / repeat draws
         self._noise_lut = _gaussian_lut(self.params.noise_sigma)
-        # the same table split by sign (see _add_noise)
+        # the same table as int8 when it fits, else split by sign (see _add_noise)
+        fits = -128 <= int(self._noise_lut.min()) and int(self._noise_lut.max()) <= 127
+        self._noise_s8 = self._noise_lut.astype(np.int8) if fits else None
         self._noise_up = np.clip(self._noise_lut, 0, 255).astype(np.uint8)
         self._noise_down = np.clip(-self._noise_lut.astype(np.int32), 0, 255).astype(np.uint8)
+        self._noise_buf: np.ndarray | None = None        # the table's output, kept between frames
         self._size = (camera_model.width_px, camera_model.height_px)
         p = self.params
         self._link = AnalogLink(LinkParams(p.luma_bandwidth_hz, p.chroma_bandwidth_hz, p.snow_signal, p.color,
@@ -334,12 +337,22 @@ class SimCamera:
 
     def _add_noise(self, img: np.ndarray) -> np.ndarray:
         """img + noise, saturated to 0..255: per pixel a uniform byte through the Gaussian table.
-        Done as (img + up) - down with the table split by sign (uint8, each saturating): one of
-        the two is 0 at every pixel, so it is the saturated sum, without int16 arithmetic."""
+        Done in int8 when the table fits (|noise| <= 127: sigma up to ~47): with s = img - 128
+        (flipping the top bit), int8 saturation of s + noise is uint8 saturation of img + noise,
+        shifted by 128, so it is one table look-up and one saturating add (plus two cheap bit
+        flips), without int16 arithmetic. Otherwise (img + up) - down with the table split by
+        sign (uint8, each saturating): one of the two is 0 at every pixel."""
         if self.params.noise_sigma <= 0:
             return img.copy()
         h, w = img.shape
         u = self._uniform_bytes(h * w).reshape(h, w)
+        if self._noise_s8 is not None:
+            if self._noise_buf is None or self._noise_buf.shape != (h, w):
+                self._noise_buf = np.empty((h, w), np.int8)
+            s = np.bitwise_xor(img, np.uint8(128)).view(np.int8)
+            cv2.add(s, cv2.LUT(u, self._noise_s8, dst=self._noise_buf), dst=s)
+            out = s.view(np.uint8)
+            return np.bitwise_xor(out, np.uint8(128), out=out)
         out = cv2.add(img, cv2.LUT(u, self._noise_up))
         return cv2.subtract(out, cv2.LUT(u, self._noise_down), dst=out)
 
