@@ -324,7 +324,11 @@ class CornerDetector:
                 sel_f += f_c
                 sel_e += e_c
                 continue
-            next_tau[c] = self._next_tau(vals, s0, s1, n, seen, tau_l[c], thr_l[c])
+            if n < k:                                   # `_next_tau`, inlined
+                next_tau[c] = 0.0
+            else:
+                depth = s0 + _DEPTH_FACTOR * seen + _DEPTH_EXTRA
+                next_tau[c] = vals[depth] if depth < s1 else 0.0 if tau_l[c] <= thr_l[c] else _DECAY * tau_l[c]
         self._tau[:] = next_tau
         return self._finish(np.array(sel_f, np.int64), np.array(sel_e, np.float64), w)
 

@@ -157,6 +157,7 @@ class SimCamera:
         ss = np.random.SeedSequence(seed)
         noise_ss, latency_ss, link_ss, fault_ss = ss.spawn(4)
         self._noise_rng = np.random.default_rng(noise_ss)
+        self._noise_whole: bool | None = None             # no half 64-bit draw buffered (None: look)
         self._latency_rng = np.random.default_rng(latency_ss)
         self._fault_rng = np.random.default_rng(fault_ss)      # dropout / repeat draws
         self._noise_lut = _gaussian_lut(self.params.noise_sigma)
@@ -173,6 +174,7 @@ class SimCamera:
         self.last_truth: Truth = CLEAN
         self._levels = [world.floor_gray]
         self._A = world.pixel_from_world_matrix()
+        self._A_levels: dict[int, np.ndarray] = {}        # level -> its pixels from world (the same product)
         self._K_inv = np.linalg.inv(camera_model.K)
         self._no_ray: np.ndarray | None = None           # pixels the lens model cannot reach
         self._norm_grid = self._normalised_rays() if camera_model.has_distortion else None
@@ -244,7 +246,10 @@ class SimCamera:
     def floor_homography(self, R_world_from_body: np.ndarray, position_m: np.ndarray) -> np.ndarray:
         """3x3 H: normalised camera ray (x, y, 1) -> homogeneous floor point (x, y, 1) [m] in {W}.
         The third coordinate is positive exactly for rays that go down to the floor."""
-        R_wc, c = self._camera_pose(R_world_from_body, position_m)
+        return self._floor_homography(*self._camera_pose(R_world_from_body, position_m))
+
+    @staticmethod
+    def _floor_homography(R_wc: np.ndarray, c: np.ndarray) -> np.ndarray:
         M = np.array([[c[2], 0.0, -c[0]], [0.0, c[2], -c[1]], [0.0, 0.0, -1.0]])
         return M @ R_wc
 
@@ -265,10 +270,13 @@ class SimCamera:
     def render_clean(self, R_world_from_body: np.ndarray, position_m: np.ndarray) -> np.ndarray:
         """The noiseless image (H x W uint8) at this pose: floor, outside grey, no faults."""
         R_wc, c = self._camera_pose(R_world_from_body, position_m)
-        H_world = self.floor_homography(R_world_from_body, position_m)
+        H_world = self._floor_homography(R_wc, c)
         level = self._level(R_wc, c)
-        s = 0.5 ** level                                   # pyrDown: level pixel i <-> base pixel 2i
-        H = np.diag([s, s, 1.0]) @ self._A @ H_world     # normalised ray -> floor px at the level
+        A_level = self._A_levels.get(level)
+        if A_level is None:
+            s = 0.5 ** level                               # pyrDown: level pixel i <-> base pixel 2i
+            A_level = self._A_levels[level] = np.diag([s, s, 1.0]) @ self._A
+        H = A_level @ H_world                             # normalised ray -> floor px at the level
         src, gray = self._levels[level], int(self.params.outside_gray)
         w_box = self._ray_box @ H[2]
         if self._norm_grid is None and np.all(w_box > 1e-3):
@@ -331,8 +339,11 @@ class SimCamera:
         of draws and no half draw is buffered the raw draws viewed as bytes are the same bytes
         (and state), at a quarter of the cost (tests/test_sim_pipeline.py)."""
         bg = self._noise_rng.bit_generator
-        if n % 8 == 0 and sys.byteorder == "little" and not bg.state.get("has_uint32", 0):
-            return bg.random_raw(n // 8).view(np.uint8)
+        if self._noise_whole is None:                   # reading the state costs ~5 us: once
+            self._noise_whole = not bg.state.get("has_uint32", 0)
+        if n % 8 == 0 and sys.byteorder == "little" and self._noise_whole:
+            return bg.random_raw(n // 8).view(np.uint8)   # leaves no half draw
+        self._noise_whole = None
         return np.frombuffer(self._noise_rng.bytes(n), np.uint8)
 
     def _add_noise(self, img: np.ndarray) -> np.ndarray:
@@ -469,6 +480,7 @@ class SimCamera:
 
     def set_render_state(self, state: dict) -> None:
         self._noise_rng.bit_generator.state = state["noise"]
+        self._noise_whole = None
         self._link.set_state(state["link"])
         self._last_image, self.last_truth = state["last_image"], state["last_truth"]
 
