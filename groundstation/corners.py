@@ -27,15 +27,21 @@ edge; here the response 1 px inside a cell edge sees the true neighbouring pixel
 
 Why it is cheap (measured in tests/test_corners.py's terms: same corners; costs in
 `groundstation bench`):
-- One response pass into a buffer kept between frames, and no other full-frame pass but its
-  maximum and one comparison per cell: the local-maximum test (goodFeaturesToTrack's 3 x 3
-  dilation) and the sort are done only for the pixels above the threshold. goodFeaturesToTrack
-  sorts every local maximum above the quality level (~20 000 on a textured floor).
+- One response pass into a buffer kept between frames, and no other full-frame pass but one
+  comparison per cell: the local-maximum test (goodFeaturesToTrack's 3 x 3 dilation) and the
+  sort are done only for the pixels above the threshold. goodFeaturesToTrack sorts every local
+  maximum above the quality level (~20 000 on a textured floor). Whether the quality level or
+  the absolute floor binds needs the frame's strongest response; the candidates at the floor's
+  thresholds, the rims and the provisional thresholds bound it (a pixel off the rims that is no
+  candidate is below its cell's threshold), so the maximum itself is taken only when that bound
+  is above floor / quality (a very strong corner), and the candidates redone then if it binds.
 - Few candidates: each cell starts from a provisional threshold, the strength reached by a few
   times the candidates that cell needed in the previous frame. A cell that runs out above it
   before it has its corners is redone at its exact threshold, so the corners are exactly those of
   the full search whatever the provisional threshold: it changes the cost, never the result.
-- The per-cell work is a short Python loop over the few strongest candidates of each cell.
+- The per-cell work is a short Python loop over the few strongest candidates of each cell,
+  inlined for the grid (a vectorised greedy over a window of candidates a cell was measured
+  slower: some forty small numpy calls cost more than the loop they replace).
 """
 from __future__ import annotations
 

@@ -129,3 +129,22 @@ def test_masked_rows_get_no_corner_and_the_rest_match_a_masked_goodfeaturestotra
     ours = {tuple(p) for p in pts.reshape(-1, 2).astype(int)}
     theirs = {tuple(p) for p in ref.reshape(-1, 2).astype(int)}
     assert len(ours & theirs) >= 0.9 * len(theirs)
+
+
+def test_a_strong_corner_among_frames_where_the_floor_binds_gives_the_same_corners():
+    # Where the floor binds everywhere the frame's strongest response is bounded from the
+    # candidates, not looked up; a very strong corner must still make the quality level bind in
+    # its cell, whatever the provisional thresholds carried over from the frames before.
+    base = flat_cell_edges(FLOOR[100:580, 100:820] // 4 + 96, 4, 6)
+    strong = base.copy()
+    strong[40:60, 40:60] = 255                                  # four strong corners: one short of a cell's five
+    p = replace(FrontendParams(), quality_level=0.2)
+    assert p.quality_level * cv2.cornerMinEigenVal(base, 3, ksize=3).max() < p.min_eigenvalue
+    cell = [tuple(q) for q in reference_detect(strong, p).reshape(-1, 2).astype(int) if q[0] < 120 and q[1] < 120]
+    assert len(cell) == 4                                       # the quality level left only those
+    carried = detector(p)
+    for g in (base, base, strong, base, strong, strong, base):
+        a, ea = carried.detect(g)
+        b, eb = detector(p).detect(g)
+        assert np.array_equal(a, reference_detect(g, p))
+        assert np.array_equal(a, b) and np.array_equal(ea, eb)
