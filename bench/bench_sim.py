@@ -2,7 +2,7 @@
 reference loop measured in the same run, and where the time goes.
 
     .venv/bin/python bench/bench_sim.py [--world paper_textured] [--state mocap] [--seed 0]
-                                        [--repeat 2] [--busy] [--json]
+                                        [--repeat 2] [--busy] [--json] [--baseline REV]
 
 Per world, in this process (no viewer; world generation outside the timing), in turn so that
 each sees the same machine load:
@@ -26,6 +26,16 @@ CPU = process time per frame, all threads and the pipeline's child processes (re
 rusage). `--busy` keeps one core busy with a spinning child
 process for the whole benchmark (the "other core busy" figure); the child is stopped at the end.
 The 1-minute load average is printed with every figure.
+
+`--baseline REV` (a git revision, e.g. `main`) measures instead the process pipeline of this
+tree against REV's, interleaved: per world, `--repeat` rounds, each one run of each version in a
+fresh process (the order alternating round by round, so both see the same load), from REV's
+files extracted to a temporary directory (`git archive`) and run with this interpreter; per
+run its wall and CPU time a frame by process and the load, then the medians and whether both
+versions gave the same summary (they must: bit-identical results). `--detect-thread both` runs
+this tree twice a round, with and without the render child's detection thread
+(drivers/sim/render_process.py `DETECT_THREAD`; `on`/`off`: one of them; default: as the code
+sets it).
 """
 from __future__ import annotations
 
@@ -35,8 +45,11 @@ import math
 import os
 import platform
 import resource
+import shutil
+import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -240,6 +253,84 @@ def bench(world: str, state: str, seed: int, repeat: int) -> dict:
             "pipelined_vs_naive": best["pipelined"]["realtime_factor"] / best["naive"]["realtime_factor"]}
 
 
+# One `sim.pipeline: process` run of the tree in the current directory, as JSON on stdout (the
+# baseline's own bench_sim.py may not have this mode, so it is passed as a script).
+ONE_RUN = r"""
+import json, os, sys, time
+sys.path.insert(0, os.getcwd())
+from groundstation.cli._runs import Scenario, run_one
+from groundstation.config import load_config
+from drivers.sim.world import load_world
+world, state, seed, detect_thread = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
+if detect_thread:
+    import drivers.sim.render_process as rp
+    rp.DETECT_THREAD = detect_thread == "on"
+w, m = f"configs/worlds/{world}.yaml", f"configs/missions/{world}.yaml"
+load_world(w)
+cfg = load_config()
+cfg["sim"]["pipeline"] = "process"
+load = os.getloadavg()[0]
+res, _, _ = run_one(Scenario(cfg, w, m, state), seed, ())
+s = res.summary
+n = max(1, s["frames"])
+print(json.dumps({"wall_ms_per_frame": s["wall_time_s"] * 1e3 / n, "realtime_factor": s["realtime_factor"],
+                  "cpu_ms_per_frame_by_process": {k[:-2]: v * 1e3 / n for k, v in res.cpu_s.items()},
+                  "mode": res.pipeline, "load_1min": load,
+                  "summary": {k: v for k, v in s.items() if k not in ("wall_time_s", "realtime_factor")}},
+                 default=str))
+"""
+
+
+def extract_revision(rev: str) -> Path:
+    """REV's files (git archive) in a temporary directory."""
+    out = Path(tempfile.mkdtemp(prefix="bench_sim_rev_"))
+    archive = subprocess.run(["git", "archive", rev], cwd=ROOT, check=True, capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(out)], input=archive, check=True)
+    return out
+
+
+def one_run(root: Path, world: str, state: str, seed: int, detect_thread: str = "") -> dict:
+    out = subprocess.run([sys.executable, "-c", ONE_RUN, world, state, str(seed), detect_thread], cwd=root,
+                         capture_output=True, text=True, timeout=1800)
+    if out.returncode:
+        raise RuntimeError(f"run in {root} failed: {out.stderr.strip().splitlines()[-1:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def versus(world: str, state: str, seed: int, repeat: int, rev: str, base_root: Path, detect_thread: str) -> dict:
+    """This tree's process pipeline against REV's, interleaved (module docstring); `both`: this
+    tree with and without the render child's detection thread."""
+    kinds = {"both": [("on", "thread on"), ("off", "thread off")], "on": [("on", "thread on")],
+             "off": [("off", "thread off")]}.get(detect_thread, [("", "this tree")])
+    roots = {label: (ROOT, dt) for dt, label in kinds}
+    roots[f"@{rev}"] = (base_root, "")
+    runs: dict[str, list] = {k: [] for k in roots}
+    for i in range(repeat):
+        for key in (list(roots) if i % 2 == 0 else list(roots)[::-1]):
+            runs[key].append(one_run(*roots[key][:1], world, state, seed, roots[key][1]))
+    summaries = [r["summary"] for v in runs.values() for r in v]
+    return {"world": world, "state": state, "seed": seed, "repeat": repeat, "baseline": rev, "runs": runs,
+            "identical_results": all(x == summaries[0] for x in summaries),
+            "modes_run": sorted({r["mode"] for v in runs.values() for r in v})}
+
+
+def print_versus(r: dict) -> None:
+    med = statistics.median
+    print(f"{r['world']} ({r['state']}, seed {r['seed']}), sim.pipeline process, {r['repeat']} rounds interleaved:")
+    for key, rows in r["runs"].items():
+        for q in rows:
+            c = q["cpu_ms_per_frame_by_process"]
+            print(f"  {key:>12}  {q['realtime_factor']:5.2f}x  {q['wall_ms_per_frame']:.2f} ms wall, CPU "
+                  f"{sum(c.values()):.2f} ms a frame ({', '.join(f'{k} {v:.2f}' for k, v in c.items())}); "
+                  f"load {q['load_1min']:.2f}; ran {q['mode']}")
+    for key, rows in r["runs"].items():
+        c = [q["cpu_ms_per_frame_by_process"] for q in rows]
+        print(f"  median {key:>12}  {med(q['realtime_factor'] for q in rows):5.2f}x  "
+              f"{med(q['wall_ms_per_frame'] for q in rows):.2f} ms wall, CPU {med(sum(x.values()) for x in c):.2f} ms a frame "
+              f"({', '.join(f'{k} {med(x[k] for x in c):.2f}' for k in c[0])})")
+    print(f"  results identical in both versions: {r['identical_results']}")
+
+
 def spin() -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", "while True: pass"])
 
@@ -252,12 +343,30 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=2, help="runs of each kind; the best is reported")
     ap.add_argument("--busy", action="store_true", help="keep one core busy with a spinning process")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--baseline", metavar="REV", default=None,
+                    help="instead: this tree's process pipeline against REV's, interleaved (e.g. main)")
+    ap.add_argument("--detect-thread", choices=("default", "on", "off", "both"), default="default",
+                    help="with --baseline: the render child's detection thread in this tree's runs "
+                         "(drivers/sim/render_process.py DETECT_THREAD; both: two rows)")
     args = ap.parse_args()
+    worlds = args.world or ["paper_textured", "paper_plain_strip"]
+    base_root = None
+    if args.baseline:
+        try:
+            base_root = extract_revision(args.baseline)
+        except subprocess.CalledProcessError:
+            print(f"bench_sim: --baseline: not a git revision here: {args.baseline!r}", file=sys.stderr)
+            return 2
     busy = spin() if args.busy else None
     try:
-        out = [bench(w, args.state, args.seed, max(1, args.repeat))
-               for w in (args.world or ["paper_textured", "paper_plain_strip"])]
+        if base_root is not None:
+            out = [versus(w, args.state, args.seed, max(1, args.repeat), args.baseline, base_root, args.detect_thread)
+                   for w in worlds]
+        else:
+            out = [bench(w, args.state, args.seed, max(1, args.repeat)) for w in worlds]
     finally:
+        if base_root is not None:
+            shutil.rmtree(base_root, ignore_errors=True)
         if busy is not None:
             busy.terminate()
             busy.wait(timeout=5)
@@ -267,6 +376,10 @@ def main() -> int:
         print(json.dumps({"when": head, "worlds": out}, indent=2))
         return 0
     print(head)
+    if base_root is not None:
+        for r in out:
+            print_versus(r)
+        return 0
     for r in out:
         b = r["best"]
         p, o, nv = b["pipelined"], b["one_thread"], b["naive"]

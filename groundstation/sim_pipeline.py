@@ -34,8 +34,8 @@ Frames travel through `FrameRing`: anonymous shared memory (`mmap(-1)`, MAP_SHAR
 before the fork and inherited by the children, so there is no name in /dev/shm to unlink or to
 leak, whatever way a process ends; only poses, slot numbers, corners and front-end results go
 through pipes. A slot is free again once the parent has copied its image (the record and the
-viewer may keep it); the front-end child copies it first too (the tracker keeps the previous
-frame). Copying a 720x480 frame costs ~10 us.
+viewer may keep it) and the front end has tracked the next frame (its tracker keeps the previous
+frame: it reads it in the slot, uncopied). Copying a 720x480 frame costs ~10-30 us.
 
 Lifetime: children are forked (`fork`: the world, up to ~500 MB, is shared copy-on-write, never
 pickled), daemonic, ignore SIGINT (Ctrl-C is the parent's: it stops them), die with the parent
@@ -64,7 +64,7 @@ import numpy as np
 WAIT_S = 60.0               # ours: a frame takes milliseconds; a minute without one is a hung child
 POLL_S = 0.25               # ours: how often a wait checks that the children are alive
 STOP_S = 5.0                # ours: a child's time to finish after the stop message
-DEFAULT_SLOTS = 12          # ours: > the captures in flight (latency 150 ms = ~5 frames) plus render-ahead
+DEFAULT_SLOTS = 12          # ours: > the captures in flight (latency 150 ms = ~5 frames), render-ahead, the tracked one
 BATCH = 2                   # ours: captures per message (fewer wake-ups of the children; costs a frame of the ~4.5 of slack)
 PR_SET_PDEATHSIG = 1        # linux/prctl.h
 
@@ -188,7 +188,7 @@ def _frontend_main(tracker, ring: FrameRing, conn_in, conn_out, parent_pid: int)
         out = []
         for seq, slot, shape, t_s, extra, corners in msg[1]:
             try:
-                image = ring.array(slot, shape).copy()   # the tracker keeps it past the slot's life
+                image = ring.array(slot, shape)          # kept by the tracker: the slot is freed after the next frame
                 if corners is None:
                     result = tracker.process(image, t_s)
                 else:
@@ -216,6 +216,7 @@ class ProcessPipeline:
         self._results, fe_out = ctx.Pipe(duplex=False)                 # front end -> parent
         self._children: list[tuple[str, mp.process.BaseProcess]] = []
         self._done: dict[int, tuple] = {}
+        self._tracked_slot: int | None = None           # the front end's previous frame: its tracker reads it
         self._closed = False
         self.children_cpu_s: dict[str, float] = {}      # render_s, frontend_s: sent as they stop
         self.add_child("front-end", start_child("sim-frontend", _frontend_main,
@@ -257,7 +258,9 @@ class ProcessPipeline:
             raise PipelineError(f"simulation pipeline: {msg[2] if msg[0] == 'error' else 'stopped unexpectedly'}")
         for seq, slot, shape, t_s, extra, result in msg[1]:
             image = self.ring.array(slot, shape).copy()
-            self.ring.release(slot)
+            if self._tracked_slot is not None:           # the front end is done with the frame before
+                self.ring.release(self._tracked_slot)
+            self._tracked_slot = slot
             self._done[seq] = (image, t_s, extra, result)
 
     def _discard(self, timeout_s: float) -> None:

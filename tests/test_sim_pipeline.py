@@ -9,6 +9,7 @@ import signal
 import numpy as np
 import pytest
 
+from drivers.sim import render_process
 from drivers.sim.camera import SimCamera, SimCameraParams
 from drivers.synthetic import textured_floor
 from drivers.sim.world import World
@@ -22,7 +23,7 @@ from groundstation.config import ConfigError
 from groundstation.sim_pipeline import PipelineError, ProcessPipeline
 from groundstation.simulate import PipelinedTracker
 from groundstation.timebuffer import PoseBuffer
-from groundstation.vision import FeatureTracker
+from groundstation.vision import FeatureTracker, FrontendParams
 
 CONFIGS = DEFAULTS_PATH.parent
 WORLD = str(CONFIGS / "worlds" / "test_gap_detour.yaml")
@@ -123,14 +124,17 @@ def faulty_config(pipeline):
 
 
 @pytest.mark.parametrize("state", ["mocap", "vo"])
-def test_summary_and_trajectory_are_identical_in_processes_threads_and_in_line(tmp_path, state):
+def test_summary_and_trajectory_are_identical_in_processes_threads_and_in_line(tmp_path, monkeypatch, state):
     shm_before = set(os.listdir("/dev/shm"))
     runs = {mode: run_one(Scenario(faulty_config(mode), WORLD, short_mission(tmp_path), state), 3)[0]
             for mode in ("off", "thread", "process")}
+    monkeypatch.setattr(render_process, "DETECT_THREAD", True)      # the render child's detection thread
+    runs["process, detection thread"] = run_one(Scenario(faulty_config("process"), WORLD, short_mission(tmp_path),
+                                                         state), 3)[0]
     a = runs["off"]
     assert a.summary["frames"] > 90
     for mode, b in runs.items():
-        assert b.pipeline == mode and b.pipeline_note == ""
+        assert b.pipeline == mode.split(",")[0] and b.pipeline_note == ""
         assert {k: v for k, v in a.summary.items() if k not in WALL_CLOCK} == \
             {k: v for k, v in b.summary.items() if k not in WALL_CLOCK}
         assert a.rows == b.rows
@@ -260,4 +264,39 @@ def test_a_child_that_stops_answering_gives_one_error_after_the_wait_not_a_hang(
         cam.stop_pipeline(abort=True)
         procs.close()
     assert t < 1.0                  # the first frame due (at ~0.15 s) was the one waited for
+    assert not mp.active_children()
+
+
+class FailingDetector(FeatureTracker):
+    """A tracker whose detection fails at its 20th frame (in the render child, the copy that
+    detects)."""
+
+    calls = 0
+
+    def detect(self, gray, masked_rows=None):
+        FailingDetector.calls += 1
+        if FailingDetector.calls == 20:
+            raise ValueError("corner response failed")
+        return super().detect(gray, masked_rows)
+
+
+@pytest.mark.parametrize("thread", [False, True])
+def test_a_detection_that_fails_in_the_render_child_gives_one_error_naming_it_and_no_child_left(monkeypatch, thread):
+    monkeypatch.setattr(render_process, "DETECT_THREAD", thread)     # on the child's thread, or in turn
+    FailingDetector.calls = 0
+    cam = SimCamera(tex_world(), CAM, SimCameraParams(), seed=2)
+    procs = ProcessPipeline(FailingDetector(FrontendParams.from_config(load_config()), CAM), cam.frame_nbytes, wait_s=5.0)
+    cam.start_process_pipeline(procs)
+    hist, t = PoseBuffer(), 0.0
+    hist.add(Pose(0.0, np.array([0.0, 0.0, 1.0])))
+    try:
+        with pytest.raises(PipelineError, match=r"^simulation pipeline: render: ValueError: corner response failed$"):
+            while t < 3.0:
+                t = round(t + 0.005, 9)
+                hist.add(Pose(t, np.array([0.3 * t, 0.0, 1.0])))
+                cam.poll(t, hist.attitude_position_at)
+    finally:
+        cam.stop_pipeline(abort=True)
+        procs.close()
+    assert t < 1.5                  # the failed frame (the 20th, delivered at ~0.8 s) was the one
     assert not mp.active_children()
