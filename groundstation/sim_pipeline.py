@@ -30,6 +30,17 @@ machine running three processes; measured interleaved in one run, 8.6 against 9.
 (medians of 4 runs each, paper_textured, the machine loaded by others: load 3.4-10). A frame's ~4.5 frames of slack between capture and delivery
 leave room for the one frame it may wait.
 
+Measured and dropped (2026-12-15, interleaved with this layout, medians of 4-5 runs, the machine
+loaded by others, load 2.6-4.9, so only differences beyond ~0.3 ms count): the parent rendering
+the clean floor into the slot (the render child then 2.75 ms of CPU a frame instead of 3.45, but
+the parent +0.9: the same warp costs more beside the loop; wall 5.14 / 4.36 against 5.02 / 4.16
+ms); the detection of some frames in the front-end child (2 in 3, 1 in 2, or whenever captures
+are waiting in the render child: the same corners, but a detector that skips frames starts from
+older provisional thresholds and costs 2.3-2.5 ms instead of 2.25; +0.2-0.3 ms of CPU a frame,
+wall 4.28-4.61 against 4.16-4.18); nice +5 / +10 for the front-end child (8.7 / 5.8 against 4.9
+ms: others' processes then win); pinning the children to cores (4.1-4.7 against 4.4, noise).
+The children's CPU is their work: messages and copies are ~0.25 ms a frame of the 6.9.
+
 Frames travel through `FrameRing`: anonymous shared memory (`mmap(-1)`, MAP_SHARED) made
 before the fork and inherited by the children, so there is no name in /dev/shm to unlink or to
 leak, whatever way a process ends; only poses, slot numbers, corners and front-end results go

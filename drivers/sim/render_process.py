@@ -12,9 +12,12 @@ thread of the child (`_Detector`, in capture order; it sends the frames on), so 
 of the next capture (OpenCV and numpy's generator, the GIL released) runs beside the detection
 of this one: the child is the busiest process and otherwise runs alone whenever the others
 wait. Results do not change (the draws stay on the first thread, in order; the detection needs
-only its frame). On `stop` it sends the state it
-advanced (generators, the last picture for repeats, `last_truth`) back, so the parent's
-camera continues exactly where the child stopped.
+only its frame). Off by default: measured 2026-12-15 (bench_sim --baseline, interleaved, the
+machine loaded by others, load 2.5-6) it cost 0.0-0.3 ms more CPU a frame in the child and gave
+no wall time back that stood out of the run-to-run spread; the idle it could fill is ~9 % of two
+cores on a quiet machine (7.3 ms of CPU in 4.0 ms a frame), to be measured there. On `stop` it
+sends the state it advanced (generators, the last picture for repeats, `last_truth`) back, so
+the parent's camera continues exactly where the child stopped.
 
     proc = RenderProcess(camera, pipeline)           # forks; pipeline.add_child supervises it
     pending = proc.submit(capture, R, p, start)      # -> .result(): the Frame, when delivered
@@ -31,7 +34,7 @@ import time
 from groundstation.interfaces import Frame
 from groundstation.sim_pipeline import POLL_S, STOP_S, PipelineError, error_message, start_child, wait_for
 
-DETECT_THREAD = False        # ours: no gain measured with the machine loaded (README "Known limits"); bench_sim --detect-thread
+DETECT_THREAD = False        # ours: off, no gain measured (module docstring); `bench_sim.py --baseline main --detect-thread both`
 SWITCH_INTERVAL_S = 0.0005   # ours: a thread back from OpenCV waits at most this for the GIL
 
 
