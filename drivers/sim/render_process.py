@@ -39,8 +39,9 @@ SWITCH_INTERVAL_S = 0.0005   # ours: a thread back from OpenCV waits at most thi
 
 
 def _render_main(camera, ring, conn, out, hook, parent_pid: int) -> None:
-    """Produce each capture in order (its draws: this thread), then hand it to the detection
-    thread (`_Detector`), which sends each message's frames on once it has their corners."""
+    """Produce each capture in order (its draws: this thread) and detect its corners (`hook`),
+    or, with `DETECT_THREAD`, hand it to the detection thread (`_Detector`), which sends each
+    message's frames on once it has their corners."""
     det = _Detector(hook, out) if hook is not None and DETECT_THREAD else None
     send = det.put if det is not None else None
     try:
