@@ -13,7 +13,7 @@ of the next capture (OpenCV and numpy's generator, the GIL released) runs beside
 of this one: the child is the busiest process and otherwise runs alone whenever the others
 wait. Results do not change (the draws stay on the first thread, in order; the detection needs
 only its frame). Off by default: measured 2026-12-15 (bench_sim --baseline, interleaved, the
-machine loaded by others, load 2.5-6) it cost 0.0-0.3 ms more CPU a frame in the child and gave
+machine loaded by others, load 1.6-6) it cost 0.0-0.35 ms more CPU a frame in the child and gave
 no wall time back that stood out of the run-to-run spread; the idle it could fill is ~9 % of two
 cores on a quiet machine (7.3 ms of CPU in 4.0 ms a frame), to be measured there. On `stop` it
 sends the state it advanced (generators, the last picture for repeats, `last_truth`) back, so
