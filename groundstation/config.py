@@ -162,6 +162,7 @@ RULES: dict[str, tuple] = {
     "viz.probe_timeout_s": ("range", 0.01, 10.0),
     "viz.port_search": ("range", 0, 1000),
     "viz.queue_size": ("range", 1, 10000),
+    "viz.group_s": ("range", 0.0, 1.0),
     "viz.close_timeout_s": ("range", 0.1, 600.0),
     "viz.worker_nice": ("range", 0, 19),
     "viz.jpeg_quality": ("range", 1, 100),

@@ -52,13 +52,26 @@ class VizObserver:
     on a busy machine the control loop wins the CPU and the viewer is what falls behind.
 
     `lossless=True` is for loops in simulated time only (the batch simulator has no deadline):
-    observe() then waits for room, at most `close_timeout_s`, so a recording keeps every frame."""
+    observe() then waits for room, at most `close_timeout_s`, so a recording keeps every frame.
+
+    `group_s` > 0: the worker lets the records of up to `group_s` (or half a queue) gather, then
+    logs them in a row. A worker woken for every frame finds its code and data evicted from the
+    caches by the 33 ms in between and pays for that at each frame (issue 14: 2.4 ms of CPU a
+    frame paced at 30 Hz against 1.6 ms back to back, measured); in a row the second and third
+    find them warm. Every record is still logged, in order, at most `group_s` later than without
+    (Rerun's batcher adds its own 0.2 s tick either way); a stuck worker still holds at most one
+    record, the rest stay in the queue, where the oldest are dropped."""
 
     def __init__(self, make_stream: Callable[[], object], logger: RerunLogger, *, queue_size: int,
                  close_timeout_s: float, messages: list[str] | None = None, viewer_process=None,
-                 web_process=None, name: str = "viz", lossless: bool = False, nice: int = 0):
+                 web_process=None, name: str = "viz", lossless: bool = False, nice: int = 0,
+                 group_s: float = 0.0):
         self.lossless = lossless
         self.nice = nice
+        self.group_s = float(group_s)
+        self._group_max = max(1, queue_size // 2)     # a lossless producer never waits on a group
+        self._first_t = 0.0                 # when the oldest queued record arrived (monotonic)
+        self._draining = False              # the worker is logging a group: no hold in between
         self._make_stream = make_stream
         self.stream = None
         self.logger = logger
@@ -89,8 +102,13 @@ class VizObserver:
                         break
             if len(self._q) == self._q.maxlen:
                 self.dropped += 1           # deque(maxlen) discards the oldest on append
+            elif not self._q:
+                self._first_t = time.monotonic()
             self._q.append(rec)
-            self._cv.notify_all()
+            # Wake the worker when its wait ends: the first record of a group, a full group
+            # (each notify of a waiting worker is a wake-up: once a group, not once a record).
+            if self.group_s <= 0 or len(self._q) == 1 or len(self._q) >= self._group_max:
+                self._cv.notify_all()
 
     def _run(self) -> None:
         if self.nice > 0 and not self.lossless:     # simulated time has no deadline to protect
@@ -111,7 +129,15 @@ class VizObserver:
                     self._cv.wait(0.5)
                 if not self._q:
                     break
+                if self.group_s > 0 and not self._draining:      # let a group gather
+                    deadline = self._first_t + self.group_s
+                    while not self._stop and len(self._q) < self._group_max:
+                        left = deadline - time.monotonic()
+                        if left <= 0:
+                            break
+                        self._cv.wait(left)
                 rec = self._q.popleft()
+                self._draining = bool(self._q)   # the rest of the group follows at once
                 self.logger.dropped = self.dropped
                 self._cv.notify_all()            # room for a lossless producer
             if self.stream is None:
@@ -205,4 +231,5 @@ def make_observer(mode: str, rrd_path: str | Path | None, *, cfg: dict, camera: 
                          waypoints_xy_m=waypoints_xy_m)
     return VizObserver(make_stream, logger, queue_size=params.queue_size, close_timeout_s=params.close_timeout_s,
                        messages=plan.messages, viewer_process=plan.viewer_process,
-                       web_process=plan.web_process, lossless=lossless, nice=params.worker_nice)
+                       web_process=plan.web_process, lossless=lossless, nice=params.worker_nice,
+                       group_s=params.group_s)

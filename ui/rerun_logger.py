@@ -76,6 +76,7 @@ class VizParams:
     texture_map_period_s: float = 0.5
     plot_batch_s: float = 0.25
     queue_size: int = 16
+    group_s: float = 0.1
     close_timeout_s: float = 5.0
     worker_nice: int = 5
     theta_cs_hat_rad: float = math.radians(60.0)   # paper (simulation)
@@ -95,6 +96,7 @@ class VizParams:
             image_plane_m=v["image_plane_m"], texture_map_period_s=v["texture_map_period_s"],
             plot_batch_s=v["plot_batch_s"],
             floor_max_px=v["floor_max_px"], queue_size=v["queue_size"], worker_nice=v["worker_nice"],
+            group_s=v["group_s"],
             close_timeout_s=v["close_timeout_s"], theta_cs_hat_rad=math.radians(a["theta_cs_hat_deg"]),
             r_px=a["r_px"], s_px=a["s_px"])
 
