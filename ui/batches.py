@@ -1,12 +1,14 @@
-"""Per-frame components built straight as Arrow arrays, for `rr.log(path, [batch, ...])`.
+"""Per-frame components held as numpy data and sent as Arrow columns, one chunk per entity.
 
-An archetype's `from_fields` runs Rerun's Python validators and converters for every field;
-the per-frame ones here (float32 positions and vectors, packed colours, class ids, a JPEG blob)
-are built in one zero-copy `pyarrow` call each and handed to `rr.log` as the public
-`DescribedComponentBatch` (a descriptor and any object with `as_arrow_array()`): about 25 us
-a call instead of 45 us (rerun-sdk 0.41, measured). The Arrow types are taken from Rerun's own
-component batches at import, so they are exactly what Rerun would have built; the recording
-is the same, column for column (tests/test_viz.py reads it back).
+An archetype's `from_fields` runs Rerun's Python validators and converters for every field,
+and each `rr.log` row costs a wrapper call, a wake-up of Rerun's batcher and its merging into
+chunks again. `Columns` holds a few records' rows (float32 positions and vectors, packed
+colours, class ids, JPEG blobs, line strips) and sends each entity's as one column per
+component, built in a few `pyarrow` calls, through the binding `send_columns` ends in.
+The Arrow types are taken from Rerun's own component batches at import, so they are exactly
+what Rerun would have built; the recording holds the same rows, column for column
+(tests/test_viz.py reads it back). `set_frame_time` sets the thread's time for the `rr.log`
+calls that remain (what changes seldom).
 """
 from __future__ import annotations
 
@@ -25,93 +27,11 @@ _F32 = _C.RadiusBatch(np.zeros(1, np.float32)).as_arrow_array().type
 _STRIPS3 = _C.LineStrip3DBatch([np.zeros((2, 3), np.float32)]).as_arrow_array().type
 
 
-class _Ready:
-    """A `ComponentBatchLike` over an Arrow array already built."""
-    __slots__ = ("_array",)
-
-    def __init__(self, array: pa.Array):
-        self._array = array
-
-    def as_arrow_array(self) -> pa.Array:
-        return self._array
-
-
 def _fixed(values, width: int, arrow_type) -> pa.Array:
     flat = np.ascontiguousarray(values, np.float32).reshape(-1)
     if flat.size % width:
         raise ValueError(f"expected rows of {width} values, got {flat.size} values")
     return pa.FixedSizeListArray.from_arrays(pa.array(flat), type=arrow_type)
-
-
-def vec2(descriptor, xy) -> rr.DescribedComponentBatch:
-    """(N, 2) positions or vectors as float32."""
-    return rr.DescribedComponentBatch(_Ready(_fixed(xy, 2, _VEC2)), descriptor)
-
-
-def vec3(descriptor, xyz) -> rr.DescribedComponentBatch:
-    """(N, 3) positions, vectors or translations as float32."""
-    return rr.DescribedComponentBatch(_Ready(_fixed(xyz, 3, _VEC3)), descriptor)
-
-
-def quat(descriptor, xyzw) -> rr.DescribedComponentBatch:
-    """(N, 4) rotation quaternions x, y, z, w as float32."""
-    return rr.DescribedComponentBatch(_Ready(_fixed(xyzw, 4, _QUAT)), descriptor)
-
-
-def rgba(descriptor, packed) -> rr.DescribedComponentBatch:
-    """(N,) colours packed 0xRRGGBBAA (`overlays.pack_rgba`)."""
-    return rr.DescribedComponentBatch(_Ready(pa.array(np.asarray(packed, np.uint32).reshape(-1), type=_U32)),
-                                      descriptor)
-
-
-def class_ids(descriptor, ids) -> rr.DescribedComponentBatch:
-    """(N,) class ids (annotation-context classes)."""
-    return rr.DescribedComponentBatch(_Ready(pa.array(np.asarray(ids, np.uint16).reshape(-1), type=_U16)),
-                                      descriptor)
-
-
-def floats(descriptor, values) -> rr.DescribedComponentBatch:
-    """(N,) float32 values (radii)."""
-    return rr.DescribedComponentBatch(_Ready(pa.array(np.asarray(values, np.float32).reshape(-1), type=_F32)),
-                                      descriptor)
-
-
-def strips3(descriptor, strips) -> rr.DescribedComponentBatch:
-    """Line strips, each (K, 3), as one list of float32 points per strip."""
-    lengths = [len(st) for st in strips]
-    offsets = np.zeros(len(strips) + 1, np.int32)
-    np.cumsum(lengths, out=offsets[1:])
-    points = np.concatenate([np.asarray(st, np.float32).reshape(-1, 3) for st in strips]) if strips else \
-        np.zeros((0, 3), np.float32)
-    values = _fixed(points, 3, _STRIPS3.value_type)
-    return rr.DescribedComponentBatch(_Ready(pa.ListArray.from_arrays(pa.array(offsets), values, type=_STRIPS3)),
-                                      descriptor)
-
-
-def blob(descriptor, data) -> rr.DescribedComponentBatch:
-    """One byte buffer (an encoded image, an image's pixels) as a batch of one."""
-    flat = np.frombuffer(data, np.uint8) if isinstance(data, (bytes, bytearray)) else np.asarray(data, np.uint8)
-    values = pa.array(flat.reshape(-1))
-    return rr.DescribedComponentBatch(
-        _Ready(pa.ListArray.from_arrays(pa.array([0, len(values)], pa.int32()), values, type=_BYTES)), descriptor)
-
-
-try:                                   # the call `rr.log` ends in (rerun-sdk 0.41), without its wrappers
-    from rerun_bindings import log_arrow_msg as _log_arrow_msg
-except ImportError:                    # another SDK: the public path
-    _log_arrow_msg = None
-
-
-def log(stream, entity_path: str, *batches: rr.DescribedComponentBatch) -> None:
-    """`stream.log(entity_path, batches)` for batches of this module, minus the ~15 us a call of
-    Rerun's Python wrappers (exception context, re-validation of what is already Arrow). The
-    row is the same: the stream's timelines (`set_time`, `log_time`) are added natively."""
-    native = getattr(stream, "to_native", None)
-    if _log_arrow_msg is None or native is None:
-        stream.log(entity_path, list(batches))
-        return
-    _log_arrow_msg(entity_path, components={b.component_descriptor(): b.as_arrow_array() for b in batches},
-                   static_=False, recording=native())
 
 
 try:
@@ -133,25 +53,124 @@ def set_frame_time(stream, frame: int, t_s: float) -> None:
     _set_duration("capture_time", round(1e9 * t_s), recording=rec)
 
 
-class Rows:
-    """A frame's rows, held until all are built and then sent back to back (`send`).
+try:
+    from rerun_bindings import send_arrow_chunk as _send_arrow_chunk
+except ImportError:
+    _send_arrow_chunk = None
 
-    Each row handed to the SDK wakes its batcher thread when it sleeps (a futex syscall in the
-    caller and a wake-up of that thread: about as much CPU as building the row). Rows sent within
-    a few microseconds of each other find it still awake, so a frame costs about one wake-up
-    instead of one per row. The rows and their times are the same (the thread's time is set
-    once a frame, before any row)."""
+
+def _offsets(counts) -> pa.Array:
+    out = np.zeros(len(counts) + 1, np.int32)
+    np.cumsum(counts, out=out[1:])
+    return pa.array(out)
+
+
+def _fixed_rows(rows, width: int, arrow_type) -> tuple[pa.Array, list[int]]:
+    flats = [np.asarray(r, np.float32).reshape(-1) for r in rows]
+    for f in flats:
+        if f.size % width:
+            raise ValueError(f"expected rows of {width} values, got {f.size} values")
+    return _fixed(np.concatenate(flats) if flats else np.zeros(0, np.float32), width, arrow_type), \
+        [f.size // width for f in flats]
+
+
+def _flat_rows(rows, dtype, arrow_type) -> tuple[pa.Array, list[int]]:
+    flats = [np.asarray(r, dtype).reshape(-1) for r in rows]
+    return pa.array(np.concatenate(flats) if flats else np.zeros(0, dtype), type=arrow_type), [len(f) for f in flats]
+
+
+def _blob_rows(rows) -> tuple[pa.Array, list[int]]:
+    flats = [np.frombuffer(r, np.uint8) if isinstance(r, (bytes, bytearray)) else np.asarray(r, np.uint8).reshape(-1)
+             for r in rows]
+    values = pa.array(np.concatenate(flats) if flats else np.zeros(0, np.uint8))
+    return pa.ListArray.from_arrays(_offsets([len(f) for f in flats]), values, type=_BYTES), [1] * len(rows)
+
+
+def _strips3_rows(rows) -> tuple[pa.Array, list[int]]:
+    strips = [st for row in rows for st in row]
+    points, counts = _fixed_rows(strips, 3, _STRIPS3.value_type)
+    return pa.ListArray.from_arrays(_offsets(counts), points, type=_STRIPS3), [len(row) for row in rows]
+
+
+# How a component's per-row data becomes the instances of a column: (rows) -> (instances, counts).
+_KINDS = {
+    "vec2": lambda rows: _fixed_rows(rows, 2, _VEC2),        # (N, 2) positions or vectors
+    "vec3": lambda rows: _fixed_rows(rows, 3, _VEC3),        # (N, 3) positions, vectors, translations
+    "quat": lambda rows: _fixed_rows(rows, 4, _QUAT),        # (N, 4) quaternions x, y, z, w
+    "rgba": lambda rows: _flat_rows(rows, np.uint32, _U32),  # (N,) colours packed 0xRRGGBBAA
+    "class_ids": lambda rows: _flat_rows(rows, np.uint16, _U16),
+    "floats": lambda rows: _flat_rows(rows, np.float32, _F32),   # (N,) radii
+    "blob": _blob_rows,                                      # one byte buffer (a JPEG, an image's pixels)
+    "strips3": _strips3_rows,                                # a list of (K, 3) line strips
+}
+
+
+class _Described:
+    """A column already in Arrow, with its descriptor (a `ComponentColumn` for send_columns)."""
+    __slots__ = ("_descriptor", "_array")
+
+    def __init__(self, descriptor, array: pa.Array):
+        self._descriptor, self._array = descriptor, array
+
+    def component_descriptor(self):
+        return self._descriptor
+
+    def as_arrow_array(self) -> pa.Array:
+        return self._array
+
+
+class Columns:
+    """The rows of a few records, held as numpy data and sent as one chunk per entity (`send`).
+
+    Each record's rows used to go out as they were built: per row, a few pyarrow calls, one
+    `rr.log` and a wake-up of Rerun's batcher, which then merged them into chunks again on its
+    0.2 s tick. Held for a group of records (`VizObserver`, `viz.group_s`), an entity's rows
+    become one column per component, built in one pyarrow call each, and one chunk that goes to
+    the sinks at once (`send_columns`: the batcher passes chunks through). The viewer gets the
+    same rows: each at its record's `frame` and `capture_time`, with the `log_time` of its
+    record, the same components and instances (tests/test_viz.py reads them back)."""
 
     def __init__(self):
-        self._rows: list[tuple[str, tuple]] = []
+        self._pending: dict[tuple, tuple[list, list, list, list]] = {}
 
-    def add(self, entity_path: str, *batches: rr.DescribedComponentBatch) -> None:
-        self._rows.append((entity_path, batches))
+    def __len__(self) -> int:
+        """Rows held, all entities."""
+        return sum(len(v[0]) for v in self._pending.values())
+
+    def add(self, entity_path: str, frame: int, t_ns: int, log_ns: int, *components) -> None:
+        """One row of `entity_path` at (frame, capture time t_ns, log time log_ns); each
+        component a (descriptor, kind of `_KINDS`, data) triple."""
+        key = (entity_path, tuple((d, k) for d, k, _ in components))
+        rows = self._pending.get(key)
+        if rows is None:
+            rows = self._pending[key] = ([], [], [], [[] for _ in components])
+        rows[0].append(frame)
+        rows[1].append(t_ns)
+        rows[2].append(log_ns)
+        for held, (_, _, data) in zip(rows[3], components):
+            held.append(data)
 
     def clear(self) -> None:
-        self._rows = []
+        self._pending = {}
 
     def send(self, stream) -> None:
-        rows, self._rows = self._rows, []
-        for path, batches in rows:
-            log(stream, path, *batches)
+        """One chunk per entity (and set of components), rows in the order they were added."""
+        pending, self._pending = self._pending, {}
+        native = getattr(stream, "to_native", None)
+        for (path, kinds), (frames, times_ns, log_ns, data) in pending.items():
+            columns = []
+            for (descriptor, kind), rows in zip(kinds, data):
+                instances, counts = _KINDS[kind](rows)
+                columns.append(_Described(descriptor, pa.ListArray.from_arrays(_offsets(counts), instances)))
+            timelines = {"frame": pa.array(frames, pa.int64()),
+                         "capture_time": pa.array(times_ns, pa.duration("ns")),
+                         "log_time": pa.array(log_ns, pa.timestamp("ns"))}
+            if _send_arrow_chunk is None or native is None:     # another SDK, or a test's stand-in
+                stream.send_columns(path, indexes=[
+                    rr.TimeColumn("frame", sequence=np.asarray(frames, np.int64)),
+                    rr.TimeColumn("capture_time", duration=np.asarray(times_ns, "timedelta64[ns]")),
+                    rr.TimeColumn("log_time", timestamp=np.asarray(log_ns, "datetime64[ns]"))], columns=columns)
+                continue
+            _send_arrow_chunk(path, timelines=timelines,
+                              components={c.component_descriptor(): c.as_arrow_array() for c in columns},
+                              recording=native())

@@ -72,6 +72,8 @@ class VizObserver:
         self._group_max = max(1, queue_size // 2)     # a lossless producer never waits on a group
         self._first_t = 0.0                 # when the oldest queued record arrived (monotonic)
         self._draining = False              # the worker is logging a group: no hold in between
+        if self.group_s > 0 and hasattr(logger, "hold_records"):
+            logger.hold_records = self._group_max   # a group's rows go out together (`send_rows`)
         self._make_stream = make_stream
         self.stream = None
         self.logger = logger
@@ -146,6 +148,8 @@ class VizObserver:
             try:
                 self.logger.log(rec)
                 self.logged += 1
+                if self.group_s > 0 and not self._draining and hasattr(self.logger, "send_rows"):
+                    self.logger.send_rows()      # the group is done: its rows go out now
             except Exception as exc:
                 self._note_error(exc)
             self.worker_cpu_s += time.thread_time() - c0

@@ -210,8 +210,11 @@ class RerunLogger:
         self._plan_blind = None
         self._stages: list[str] = []      # latency series, in their order on the LATENCY entity
         self._plots = ScalarColumns(params.plot_batch_s)   # every plot sample, sent in columns
-        self._rows = B.Rows()               # this record's rows, sent together at its end
+        self._cols = B.Columns()            # the rows of the records held, one chunk per entity at send_rows()
+        self.hold_records = 1               # records whose rows are held before they go (the observer's group)
+        self._held = 0
         self._frame, self._t_s = 0, 0.0    # of the record being logged: where its samples go
+        self._t_ns = self._log_ns = 0
         self.dropped = 0          # set by the observer, logged as metrics/viz_dropped
         self._dropped_logged = -1
         self.last_log_ms = float("nan")
@@ -227,6 +230,7 @@ class RerunLogger:
         t0 = time.perf_counter()
         r = self.rec
         self._frame, self._t_s = int(rec.frame_index), float(rec.t_s)
+        self._t_ns, self._log_ns = round(1e9 * self._t_s), time.time_ns()   # as set_time rounds
         B.set_frame_time(r, self._frame, self._t_s)
         try:
             if rec.image is None and rec.frontend is None:
@@ -245,8 +249,20 @@ class RerunLogger:
                     self._plots.flush(r)
                 self._log_text(rec)
         finally:                            # what was built, at this record's time, even if a part failed
-            self._rows.send(r)
+            self._held += 1
+            if self._held >= self.hold_records:
+                self.send_rows()
         self.last_log_ms = (time.perf_counter() - t0) * 1e3
+
+    def send_rows(self) -> None:
+        """Send the rows of the records held (`hold_records`; the observer calls this when its
+        group is done): one chunk per entity."""
+        self._held = 0
+        self._cols.send(self.rec)
+
+    def _row(self, path: str, *components) -> None:
+        """A row of `path` at the record's frame and times; components (descriptor, kind, data)."""
+        self._cols.add(path, self._frame, self._t_ns, self._log_ns, *components)
 
     def _log_camera(self, rec: LoopRecord) -> None:
         r, p = self.rec, self.p
@@ -258,7 +274,7 @@ class RerunLogger:
                 img = cv2.resize(img, None, fx=p.image_scale, fy=p.image_scale, interpolation=cv2.INTER_AREA)
             ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, p.jpeg_quality])
             if ok:
-                self._rows.add(E.IMAGE, B.blob(_IMAGE_BLOB, jpg))
+                self._row(E.IMAGE, (_IMAGE_BLOB, "blob", jpg))
 
         # features coloured by charge (no navigation step: all neutral); rejected tracks grey
         if nav is not None:
@@ -268,10 +284,10 @@ class RerunLogger:
             colors = O.charge_colors_packed(np.zeros(len(pts)))
         else:
             pts, colors = np.zeros((0, 2)), np.zeros(0, np.uint32)
-        self._rows.add(E.FEATURES, B.vec2(_POINTS_POS, pts), B.rgba(_POINTS_RGBA, colors))
+        self._row(E.FEATURES, (_POINTS_POS, "vec2", pts), (_POINTS_RGBA, "rgba", colors))
         outliers = fe.outliers_px if fe is not None else np.zeros((0, 2))
         if len(outliers) or self._outliers_shown:     # none after none: the view already shows none
-            self._rows.add(E.OUTLIERS, B.vec2(_POINTS_POS, outliers))
+            self._row(E.OUTLIERS, (_POINTS_POS, "vec2", outliers))
             self._outliers_shown = len(outliers) > 0
 
         # field map and zones (Fig. 5c); the charge map (Fig. 5b) depends on the goal alone
@@ -279,9 +295,9 @@ class RerunLogger:
         f_map = apf.field_map(pts if nav is not None else np.zeros((0, 2)), g, self._field_grid,
                               p.theta_cs_hat_rad, p.r_px, p.s_px)
         zones = O.zones_from_field(f_map, g)
-        self._rows.add(E.FIELD, B.vec2(_ARROWS_VEC, O.field_arrows(f_map, self._field_len_px)),
-              B.class_ids(_ARROWS_CLASS, zones))
-        self._rows.add(E.ZONES, B.blob(_SEG_BUFFER, zones))
+        self._row(E.FIELD, (_ARROWS_VEC, "vec2", O.field_arrows(f_map, self._field_len_px)),
+                  (_ARROWS_CLASS, "class_ids", zones))
+        self._row(E.ZONES, (_SEG_BUFFER, "blob", zones))
         g_key = g.tobytes()                 # the goal rarely changes between frames: skip the test then
         if g_key != self._goal_unturned and O.goal_turned(g, self._goal_logged, p.charge_redraw_rad):
             q_map = O.charge_map(self._w, self._h, p.charge_cols, p.charge_rows, g, self._center, p.theta_cs_hat_rad)
@@ -296,20 +312,20 @@ class RerunLogger:
         vel[0] = g
         if nav is not None:
             vel[1], vel[2] = nav.v_f_filtered_img, nav.v_img
-        self._rows.add(E.VELOCITY, B.vec2(_ARROWS_VEC, vel * p.arrow_scale_px))
+        self._row(E.VELOCITY, (_ARROWS_VEC, "vec2", vel * p.arrow_scale_px))
 
     def _log_pose(self, rec: LoopRecord) -> None:
         r = self.rec
         pose = rec.pose_true if rec.pose_true is not None else rec.pose_est
         if pose is not None:
-            self._rows.add(E.DRONE, B.vec3(_TF_TRANSLATION, pose.position_m), B.quat(_TF_QUAT, pose.quat_xyzw))
+            self._row(E.DRONE, (_TF_TRANSLATION, "vec3", pose.position_m), (_TF_QUAT, "quat", pose.quat_xyzw))
             cmd = np.asarray(rec.cmd_body_mps, float).reshape(-1)[:2]
-            self._rows.add(E.CMD_VEL, B.vec3(_ARROWS3_VEC, (cmd[0], cmd[1], 0.0)))
+            self._row(E.CMD_VEL, (_ARROWS3_VEC, "vec3", (cmd[0], cmd[1], 0.0)))
             self._track_dirty |= self._track.add(pose.position_m, bool(rec.tracked))
         if (rec.pose_true is not None and rec.pose_est is not None
                 and rec.pose_true is not rec.pose_est
                 and not np.allclose(rec.pose_true.position_m, rec.pose_est.position_m, atol=1e-6)):
-            self._rows.add(E.ESTIMATE, B.vec3(_POINTS3_POS, rec.pose_est.position_m))
+            self._row(E.ESTIMATE, (_POINTS3_POS, "vec3", rec.pose_est.position_m))
             self._track_dirty |= self._track_est.add(rec.pose_est.position_m)
         flag_changed = self._last_tracked is not None and rec.tracked != self._last_tracked
         if self._track_dirty and (flag_changed or rec.t_s - self._track_logged_t >= self.p.trajectory_period_s):
@@ -318,8 +334,8 @@ class RerunLogger:
 
     def _log_trajectory(self) -> None:
         strips, colors, radii = O.trajectory_strips(self._track, self._track_est)
-        self._rows.add(E.TRAJECTORY, B.strips3(_STRIPS3, strips),
-              B.rgba(_STRIPS3_RGBA, O.pack_rgba(colors) if colors else []), B.floats(_STRIPS3_RADII, radii))
+        self._row(E.TRAJECTORY, (_STRIPS3, "strips3", [np.array(st, np.float32) for st in strips]),  # copies: the track changes
+                  (_STRIPS3_RGBA, "rgba", O.pack_rgba(colors) if colors else []), (_STRIPS3_RADII, "floats", radii))
         self._track_dirty = False
 
     def _log_plan(self, rec: LoopRecord) -> None:
@@ -456,7 +472,7 @@ class RerunLogger:
             self._log_trajectory()
         if self._map_pending is not None:
             self._log_texture_map()
-        self._rows.send(self.rec)
+        self.send_rows()
 
     def log_message(self, text: str, level: str = "INFO") -> None:
         self.rec.log(E.LOG, rr.TextLog(text, level=level))
