@@ -110,7 +110,7 @@ viz:
   probe_timeout_s: 0.3     # ours: TCP probe of a viewer port before connecting
   port_search: 10          # ours: when grpc_port is taken (often by a viewer), try this many ports above it
   queue_size: 16           # ours: records waiting for the viz worker; the oldest is dropped when full
-  group_s: 0.1             # ours: the worker logs the records of this much time in a row (caches stay warm: ~0.4 ms less CPU a frame); the view is at most this much later; 0 = each at once
+  group_s: 0.2             # ours: the worker logs the records of this much time in a row and sends their rows as one chunk per entity (warm caches, fewer calls: ~0.5 ms less CPU a frame); the view is as late as Rerun's batcher tick (0.2 s) made it before; 0 = each record at once
   close_timeout_s: 5.0     # ours: longest wait at close for the worker to drain and flush
   worker_nice: 5           # ours: the viz worker (and Rerun's threads) run this much nicer than the loop (5: still ~25 % of a contended core, 3x its need); 0 = same priority
   jpeg_quality: 75         # ours: camera image as JPEG (~0.6 ms, 20-70 KiB a frame; raw is 1 MB)

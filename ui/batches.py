@@ -53,10 +53,10 @@ def set_frame_time(stream, frame: int, t_s: float) -> None:
     _set_duration("capture_time", round(1e9 * t_s), recording=rec)
 
 
-try:
-    from rerun_bindings import send_arrow_chunk as _send_arrow_chunk
-except ImportError:
-    _send_arrow_chunk = None
+try:                                   # the calls `rr.log` and `rr.send_columns` end in (rerun-sdk 0.41)
+    from rerun_bindings import log_arrow_msg as _log_arrow_msg, send_arrow_chunk as _send_arrow_chunk
+except ImportError:                    # another SDK: the public path
+    _log_arrow_msg = _send_arrow_chunk = None
 
 
 def _offsets(counts) -> pa.Array:
@@ -103,6 +103,17 @@ _KINDS = {
     "blob": _blob_rows,                                      # one byte buffer (a JPEG, an image's pixels)
     "strips3": _strips3_rows,                                # a list of (K, 3) line strips
 }
+
+
+class _Ready:
+    """A `ComponentBatchLike` over an Arrow array already built."""
+    __slots__ = ("_array",)
+
+    def __init__(self, array: pa.Array):
+        self._array = array
+
+    def as_arrow_array(self) -> pa.Array:
+        return self._array
 
 
 class _Described:
@@ -152,6 +163,21 @@ class Columns:
 
     def clear(self) -> None:
         self._pending = {}
+
+    def send_as_rows(self, stream) -> None:
+        """The rows of one record, each as an `rr.log` row at the thread's time (`set_time`, which
+        must be that record's): through Rerun's batcher, which merges them into chunks. Cheaper
+        than a chunk per entity and record when records are not held in groups."""
+        pending, self._pending = self._pending, {}
+        native = getattr(stream, "to_native", None)
+        for (path, kinds), (frames, _, _, data) in pending.items():
+            if len(frames) != 1:
+                raise ValueError(f"{path}: {len(frames)} rows held, send_as_rows sends one")
+            arrays = {descriptor: _KINDS[kind](rows)[0] for (descriptor, kind), rows in zip(kinds, data)}
+            if _log_arrow_msg is None or native is None:      # another SDK, or a test's stand-in
+                stream.log(path, [rr.DescribedComponentBatch(_Ready(a), d) for d, a in arrays.items()])
+                continue
+            _log_arrow_msg(path, components=arrays, static_=False, recording=native())
 
     def send(self, stream) -> None:
         """One chunk per entity (and set of components), rows in the order they were added."""

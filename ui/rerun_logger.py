@@ -76,7 +76,7 @@ class VizParams:
     texture_map_period_s: float = 0.5
     plot_batch_s: float = 0.25
     queue_size: int = 16
-    group_s: float = 0.1
+    group_s: float = 0.2
     close_timeout_s: float = 5.0
     worker_nice: int = 5
     theta_cs_hat_rad: float = math.radians(60.0)   # paper (simulation)
@@ -257,8 +257,11 @@ class RerunLogger:
     def send_rows(self) -> None:
         """Send the rows of the records held (`hold_records`; the observer calls this when its
         group is done): one chunk per entity."""
+        if self._held == 1 and self.hold_records == 1:
+            self._cols.send_as_rows(self.rec)   # one record: as rows, merged by Rerun's batcher
+        else:
+            self._cols.send(self.rec)
         self._held = 0
-        self._cols.send(self.rec)
 
     def _row(self, path: str, *components) -> None:
         """A row of `path` at the record's frame and times; components (descriptor, kind, data)."""
