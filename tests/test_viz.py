@@ -18,7 +18,7 @@ from groundstation import apf
 from groundstation.navigator import FIELD, OPPOSED
 from ui import entities, observer, overlays
 from ui.rerun_logger import RerunLogger, VizParams
-from viz_helpers import ISSUE_PATHS, PER_FRAME, blob, column_by_frame, read_rrd, rgb_of, textured
+from viz_helpers import ISSUE_PATHS, PER_FRAME, blob, column_by_frame, read_rrd, rgb_of, rows_by_frame, textured
 from viz_helpers import cfg, synthetic  # noqa: F401 (fixtures)
 
 
@@ -55,6 +55,34 @@ def test_every_path_present_and_one_row_per_frame(recorded):
     # static things are logged once and only statically
     for p in ("world", "world/floor", "world/drone/camera"):
         assert not data[p]["temporal"] and sum(rb.num_rows for rb in data[p]["static"]) == 1, p
+
+
+@pytest.mark.parametrize("group_s", [0.0, 60.0])
+def test_records_held_in_groups_make_the_same_recording(recorded, cfg, synthetic, tmp_path, group_s):
+    """The viewer's worker holds a group's rows and sends each entity's as one chunk
+    (`viz.group_s`); one record at a time (0) they go as rows, and with 60 s every row waits for
+    the end. The recording shows the same either way: every frame's image, features, outliers,
+    field, zones, velocities, pose, trajectory and plot samples, value for value."""
+    camera, recs = synthetic
+    path = tmp_path / "grouped.rrd"
+    c = {**cfg, "viz": {**cfg["viz"], "group_s": group_s}}
+    obs = observer.make_observer("none", path, cfg=c, camera=camera, floor_image=textured(400, 600, 3),
+                                 floor_resolution_m=0.01, floor_origin_m=(-1.0, -2.0),
+                                 waypoints_xy_m=[[1.0, 0.0], [2.0, 0.5]], lossless=True)
+    for r in recs:
+        obs.observe(r)
+    obs.close()
+    _, reference, _ = recorded                      # the default group_s (0.2 s)
+    data = read_rrd(path)
+    shown = [p for p in PER_FRAME if p != entities.LATENCY] + [
+        "world/drone/camera/outliers", "world/trajectory", "world/drone/cmd_vel", "metrics/lambda",
+        "metrics/goal_distance_m", "metrics/battery_v"]
+    for p in shown:
+        got, want = rows_by_frame(data[p]), rows_by_frame(reference[p])
+        assert got == want, p
+    # the latency plot: every frame (its "viz" series is this run's own logging time)
+    assert sorted(rows_by_frame(data[entities.LATENCY])) == list(range(len(recs)))
+    assert sorted(rows_by_frame(data["world/drone/camera/image"])) == list(range(len(recs)))
 
 
 def test_blueprint_travels_with_the_recording(recorded):

@@ -16,7 +16,7 @@ from groundstation import apf
 from groundstation.camera_model import CameraModel
 from ui import observer, overlays
 from ui.sinks import SinkParams, open_sinks, stop_process, tcp_probe, viewer_binary
-from viz_helpers import ISSUE_PATHS, REPO, column_by_frame, free_port, read_rrd, rgb_of
+from viz_helpers import ISSUE_PATHS, PER_FRAME, REPO, column_by_frame, free_port, read_rrd, rgb_of, rows_by_frame
 from viz_helpers import cfg, synthetic  # noqa: F401 (fixtures)
 
 
@@ -132,6 +132,33 @@ def test_connect_to_a_running_viewer(cfg, synthetic, tmp_path):
         _stop(receiver)
     frames = column_by_frame(read_rrd(out)["world/drone/camera/image"], "EncodedImage:blob")
     assert sorted(frames) == list(range(10))
+
+
+def test_file_and_serve_both_get_every_frame(cfg, synthetic, tmp_path):
+    """What `fly` does: serve and a file at once, records at the camera rate (the worker holds
+    `viz.group_s` of them, then sends). The file and a viewer attached to the server both get
+    every frame's image, features, outliers, field, zones, pose and plot samples, the same."""
+    camera, recs = synthetic
+    port = free_port()
+    c = {**cfg, "viz": {**cfg["viz"], "grpc_port": port}}
+    rrd = tmp_path / "flight.rrd"
+    obs = observer.make_observer("serve", rrd, cfg=c, camera=camera)
+    _wait_port(port)
+    out = tmp_path / "viewer.rrd"
+    client = _start_viewer_binary(["--save", str(out), "--port", str(free_port()), "--bind", "127.0.0.1",
+                                   f"rerun+http://127.0.0.1:{port}/proxy"])
+    try:
+        paced(obs, recs)
+    finally:
+        obs.close()                       # the last group, the plots' last column, the footer
+        time.sleep(1.0)                   # what the server sent at close reaches the client
+        _stop(client)
+    in_file, in_viewer = read_rrd(rrd), read_rrd(out)
+    shown = [*PER_FRAME, "world/drone/camera/outliers", "world/trajectory", "metrics/lambda"]
+    for p in shown:
+        assert rows_by_frame(in_file[p]) == rows_by_frame(in_viewer[p]), p
+    for p in PER_FRAME:
+        assert sorted(rows_by_frame(in_file[p])) == list(range(len(recs))), p
 
 
 # ---- the simulator with --viewer / --rrd ------------------------------------------------------------

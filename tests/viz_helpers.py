@@ -124,3 +124,20 @@ def cfg():
 def synthetic(cfg):
     """(camera, 40 seeded loop records) for the configuration."""
     return synthetic_records(cfg, 40)
+
+
+ROW_FACTS = {"rerun.controls.RowId", "log_time", "log_tick"}     # of when a row was sent, not what it shows
+
+
+def rows_by_frame(entity: dict) -> dict:
+    """frame -> {column: value} of an entity's temporal rows (component columns and capture
+    time), without the facts of when each row was sent."""
+    out: dict = {}
+    for rb in entity["temporal"]:
+        cols = [n for n in rb.schema.names if n not in ROW_FACTS and n != "frame"]
+        frames = rb.column("frame").to_pylist()
+        values = {n: rb.column(n).cast("int64").to_pylist() if n == "capture_time" else rb.column(n).to_pylist()
+                  for n in cols}
+        for i, f in enumerate(frames):
+            out.setdefault(f, {}).update({n: values[n][i] for n in cols})
+    return out
