@@ -15,6 +15,11 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
+try:                                   # the call `rr.send_columns` ends in (rerun-sdk 0.41)
+    from rerun_bindings import send_arrow_chunk as _send_arrow_chunk
+except ImportError:                    # another SDK: the public path
+    _send_arrow_chunk = None
+
 _SCALARS = rr.Scalars.descriptor_scalars()
 _SCALARS_COLUMN = next(iter(rr.Scalars.columns(scalars=np.zeros(1)))).as_arrow_array().type
 
@@ -68,8 +73,11 @@ class ScalarColumns:
 
     def flush(self, stream) -> None:
         """Send every held row, one `send_columns` per entity path, and forget them. The columns
-        are built in Arrow here (Rerun's converters take ~0.3 ms a series, element by element)."""
+        are built in Arrow here (Rerun's converters take ~0.3 ms a series, element by element),
+        the time columns once for the series sampled at the same frames (most of them)."""
         rows, self._rows, self._t0_s, self._n = self._rows, {}, None, 0
+        native = getattr(stream, "to_native", None)
+        indexes: dict[tuple, dict] = {}
         for path, (frames, times_ns, vals) in rows.items():
             if all(isinstance(v, float) for v in vals):
                 values = np.array(vals, np.float64)
@@ -80,7 +88,15 @@ class ScalarColumns:
                 offsets = np.zeros(len(arrays) + 1, np.int32)
                 np.cumsum([len(a) for a in arrays], out=offsets[1:])
             column = pa.ListArray.from_arrays(pa.array(offsets), pa.array(values), type=_SCALARS_COLUMN)
-            stream.send_columns(path, indexes=[
-                rr.TimeColumn("frame", sequence=np.array(frames, np.int64)),
-                rr.TimeColumn("capture_time", duration=np.array(times_ns, "timedelta64[ns]"))],
-                columns=[_Column(column)])
+            if _send_arrow_chunk is None or native is None:     # another SDK, or a test's stand-in
+                stream.send_columns(path, indexes=[
+                    rr.TimeColumn("frame", sequence=np.array(frames, np.int64)),
+                    rr.TimeColumn("capture_time", duration=np.array(times_ns, "timedelta64[ns]"))],
+                    columns=[_Column(column)])
+                continue
+            key = (*frames, *times_ns)
+            timelines = indexes.get(key)
+            if timelines is None:
+                timelines = indexes[key] = {"frame": pa.array(frames, pa.int64()),
+                                            "capture_time": pa.array(times_ns, pa.duration("ns"))}
+            _send_arrow_chunk(path, timelines=timelines, components={_SCALARS: column}, recording=native())
