@@ -2,7 +2,7 @@
 queue drops at 30 Hz.
 
     .venv/bin/python bench/bench_viz.py [--frames 300] [--rate-hz 30] [--repeat 2]
-        [--kinds off,file,...] [--baseline REV]
+        [--kinds off,file,...] [--baseline REV] [--threads]
 
 The control step is the real front end and navigator on a synthetic textured floor (720x480,
 noise 3 grey levels) seen from a camera moving at 0.4 m/s -- the per-frame work of the loop
@@ -12,7 +12,8 @@ serve+client (a viewer stand-in, the bundled `rerun --save`, pulling from the se
 file+serve (what `fly` does). Printed: median / p90 control-step latency and its change against
 off; viz CPU per frame = process CPU minus the CPU of the threads that existed before the
 observer (so: the viz worker plus Rerun's own threads, file finalising included); the worker's
-own CPU per record; queue drops (worst run).
+own CPU per record; queue drops (worst run). `--threads` splits the viz CPU by thread (the
+worker, and Rerun's by the names it gives them: file_writer, tokio-rt-worker, ChunkBatcher...).
 
 `--baseline REV` (a git revision, e.g. `main`) also runs the viewer code of REV (its `ui/` and
 `groundstation/apf.py`, loaded from git as a separate package) in the same process, each of its
@@ -95,8 +96,9 @@ class SyntheticLoop:
         return rec
 
 
-def thread_cpu_s() -> dict[int, float]:
-    """CPU seconds (user + system) of each live thread of this process, from /proc."""
+def thread_cpu_s(names: dict | None = None) -> dict[int, float]:
+    """CPU seconds (user + system) of each live thread of this process, from /proc; `names`
+    (given) gets each thread's name (Rerun names its threads; Python's show as `python`)."""
     tck = os.sysconf("SC_CLK_TCK")
     out = {}
     for tid in os.listdir("/proc/self/task"):
@@ -107,6 +109,8 @@ def thread_cpu_s() -> dict[int, float]:
             continue
         fields = st[st.rindex(")") + 2:].split()
         out[int(tid)] = (int(fields[11]) + int(fields[12])) / tck
+        if names is not None:
+            names[int(tid)] = st[st.index("(") + 1:st.rindex(")")]
     return out
 
 
@@ -166,7 +170,16 @@ def run(mode: str, rrd: str | None, frames: int, rate_hz: float, cfg: dict, seed
         delay = next_t - time.perf_counter()
         if delay > 0:
             time.sleep(delay)
+    split: dict[str, float] = {}          # the viz's threads alive before the close, CPU by name
     if obs is not None:
+        time.sleep(0.3)                   # the last group goes out
+        names: dict[int, str] = {}
+        live = thread_cpu_s(names)
+        worker = getattr(getattr(obs, "_thread", None), "native_id", None)
+        for tid, cpu in live.items():
+            if tid not in before:
+                name = "viz worker" if tid == worker else names.get(tid, "?")
+                split[name] = split.get(name, 0.0) + cpu * 1e3 / frames
         obs.close()
     if proc is not None:
         proc.send_signal(signal.SIGINT)
@@ -183,7 +196,7 @@ def run(mode: str, rrd: str | None, frames: int, rate_hz: float, cfg: dict, seed
     return {"median_ms": statistics.median(steps_ms), "p90_ms": float(np.percentile(steps_ms, 90)),
             "step_cpu_ms": statistics.median(steps_cpu_ms[10:]),
             "cpu_ms_per_frame": cpu_total * 1e3 / frames, "viz_cpu_ms": (cpu_total - loop_cpu) * 1e3 / frames,
-            "wall_s": time.perf_counter() - w0, **stats}
+            "wall_s": time.perf_counter() - w0, "threads": split, **stats}
 
 
 def main(argv=None) -> int:
@@ -196,6 +209,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rrd-dir", default=None, help="where the .rrd of the file run goes (default: a temp dir)")
     ap.add_argument("--kinds", default="off,file,serve,serve+client,file+serve",
                     help="runs to make, comma-separated (off is always made: the reference)")
+    ap.add_argument("--threads", action="store_true", help="also print the viz CPU split by thread")
     ap.add_argument("--baseline", default=None, metavar="REV",
                     help="also run the viewer code of this git revision, interleaved (A/B)")
     args = ap.parse_args(argv)
@@ -228,7 +242,8 @@ def main(argv=None) -> int:
             for tag, make in versions if name != "off" else versions[-1:]:
                 results.setdefault(name + tag, []).append(
                     run(mode, path, args.frames, args.rate_hz, cfg, args.seed, client, make))
-    med = {name: {key: statistics.median(r[key] for r in rs) for key in rs[0]} for name, rs in results.items()}
+    med = {name: {key: statistics.median(r[key] for r in rs) for key in rs[0] if key != "threads"}
+           for name, rs in results.items()}
     off = med["off"]
     print(f"viz benchmark: {args.frames} frames at {args.rate_hz:g} Hz, 720x480 grey, real front end + "
           f"navigator; median of {args.repeat} interleaved runs each; image_scale {cfg['viz']['image_scale']:g}, "
@@ -244,6 +259,15 @@ def main(argv=None) -> int:
               f"{r['step_cpu_ms']:7.2f}ms {viz_cpu:11.2f}ms "
               f"{r['worker_cpu_ms_per_record']:8.2f}ms {int(max(x['dropped'] for x in results[name])):7d} "
               f"{int(r['logged']):6d}")
+    if args.threads:
+        print("viz CPU/frame by thread (alive before the close; the file's finishing is not in it), medians:")
+        for name, rs in results.items():
+            if name == "off":
+                continue
+            keys = sorted({k for r in rs for k in r["threads"]})
+            split = {k: statistics.median(r["threads"].get(k, 0.0) for r in rs) for k in keys}
+            print(f"  {name:19} " + ", ".join(f"{k} {v:.2f}" for k, v in sorted(split.items(), key=lambda kv: -kv[1])
+                                              if v >= 0.005))
     size = f", {rrd.stat().st_size / 1024 / args.frames:.0f} KiB a frame" if rrd.exists() else ""
     print(f"(dropped: worst run; rrd: {rrd}{size})")
     return 0

@@ -54,13 +54,16 @@ class VizObserver:
     `lossless=True` is for loops in simulated time only (the batch simulator has no deadline):
     observe() then waits for room, at most `close_timeout_s`, so a recording keeps every frame.
 
-    `group_s` > 0: the worker lets the records of up to `group_s` (or half a queue) gather, then
-    logs them in a row. A worker woken for every frame finds its code and data evicted from the
-    caches by the 33 ms in between and pays for that at each frame (issue 14: 2.4 ms of CPU a
-    frame paced at 30 Hz against 1.6 ms back to back, measured); in a row the second and third
-    find them warm. Every record is still logged, in order, at most `group_s` later than without
-    (Rerun's batcher adds its own 0.2 s tick either way); a stuck worker still holds at most one
-    record, the rest stay in the queue, where the oldest are dropped."""
+    `group_s` > 0: the worker lets the records of up to `group_s` (or half a queue) gather, logs
+    them in a row, then has the logger send their rows, one chunk per entity (`send_rows`). A
+    worker woken for every frame finds its code and data evicted from the caches by the 33 ms
+    in between and pays for that at each frame (issue 14, measured: 2.4-2.6 ms of CPU a record
+    paced at 30 Hz against 1.6 ms back to back); in a row the later ones find them warm, and a
+    group's rows cost a few calls instead of a frame's worth each. Every record is still logged,
+    in order; the view gets a group when it is done, at most `group_s` after its first frame,
+    as Rerun's batcher, which the chunks pass straight through, did on its 0.2 s tick before. A
+    stuck worker still holds at most one record: the rest stay in the queue, where the oldest
+    are dropped."""
 
     def __init__(self, make_stream: Callable[[], object], logger: RerunLogger, *, queue_size: int,
                  close_timeout_s: float, messages: list[str] | None = None, viewer_process=None,

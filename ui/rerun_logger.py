@@ -19,11 +19,13 @@ thread that runs this off the control loop is `ui/observer.py`. Nothing here own
 Arrow lengths on the image are `arrow_scale_px` per unit: v̂_g is a unit vector, the feature
 arrow is the low-passed feature action that enters the blend, the command arrow is v (|v| <= 1).
 
-Cost (issue 14: < 3 ms of CPU a frame, all threads): the rows logged every frame are built as
-Arrow arrays by `ui/batches.py` (Rerun's archetype converters cost more than the rows' data),
-the plots' samples leave in columns of `viz.plot_batch_s` (`ui/scalars.py`), everything that
-does not change is static (`log_scene`), and the camera image is JPEG-encoded once per frame
-for every sink of the stream (file and server alike).
+Cost (issue 14: < 3 ms of CPU a frame, all threads): the rows logged every frame are held as
+numpy data for the observer's group of records (`viz.group_s`) and sent as one chunk per
+entity, built in Arrow with Rerun's own types (`ui/batches.py`: Rerun's archetype converters
+cost more than the rows' data); alone (`hold_records` 1) a record's rows go out as rows. The
+plots' samples leave in columns of `viz.plot_batch_s` (`ui/scalars.py`), everything that does
+not change is static (`log_scene`), and the camera image is JPEG-encoded once per frame for
+every sink of the stream (file and server alike).
 """
 from __future__ import annotations
 
