@@ -27,13 +27,6 @@ _F32 = _C.RadiusBatch(np.zeros(1, np.float32)).as_arrow_array().type
 _STRIPS3 = _C.LineStrip3DBatch([np.zeros((2, 3), np.float32)]).as_arrow_array().type
 
 
-def _fixed(values, width: int, arrow_type) -> pa.Array:
-    flat = np.ascontiguousarray(values, np.float32).reshape(-1)
-    if flat.size % width:
-        raise ValueError(f"expected rows of {width} values, got {flat.size} values")
-    return pa.FixedSizeListArray.from_arrays(pa.array(flat), type=arrow_type)
-
-
 try:
     from rerun_bindings import set_time_duration_nanos as _set_duration, set_time_sequence as _set_sequence
 except ImportError:
@@ -65,43 +58,60 @@ def _offsets(counts) -> pa.Array:
     return pa.array(out)
 
 
-def _fixed_rows(rows, width: int, arrow_type) -> tuple[pa.Array, list[int]]:
-    flats = [np.asarray(r, np.float32).reshape(-1) for r in rows]
-    for f in flats:
-        if f.size % width:
-            raise ValueError(f"expected rows of {width} values, got {f.size} values")
-    return _fixed(np.concatenate(flats) if flats else np.zeros(0, np.float32), width, arrow_type), \
-        [f.size // width for f in flats]
+def _floats(width: int):
+    """Normalise one row of (N, width) values to flat float32, checking its shape."""
+    def norm(values) -> np.ndarray:
+        flat = np.asarray(values, np.float32).reshape(-1)
+        if flat.size % width:
+            raise ValueError(f"expected rows of {width} values, got {flat.size} values")
+        return flat
+    return norm
 
 
-def _flat_rows(rows, dtype, arrow_type) -> tuple[pa.Array, list[int]]:
-    flats = [np.asarray(r, dtype).reshape(-1) for r in rows]
-    return pa.array(np.concatenate(flats) if flats else np.zeros(0, dtype), type=arrow_type), [len(f) for f in flats]
+def _fixed_rows(width: int, arrow_type):
+    def build(rows) -> tuple[pa.Array, list[int]]:
+        values = np.concatenate(rows) if rows else np.zeros(0, np.float32)
+        return pa.FixedSizeListArray.from_arrays(pa.array(values), type=arrow_type), [r.size // width for r in rows]
+    return build
+
+
+def _flat_rows(arrow_type):
+    def build(rows) -> tuple[pa.Array, list[int]]:
+        return pa.array(np.concatenate(rows), type=arrow_type), [len(r) for r in rows]
+    return build
+
+
+def _bytes(data) -> np.ndarray:
+    return np.frombuffer(data, np.uint8) if isinstance(data, (bytes, bytearray)) else \
+        np.asarray(data, np.uint8).reshape(-1)
 
 
 def _blob_rows(rows) -> tuple[pa.Array, list[int]]:
-    flats = [np.frombuffer(r, np.uint8) if isinstance(r, (bytes, bytearray)) else np.asarray(r, np.uint8).reshape(-1)
-             for r in rows]
-    values = pa.array(np.concatenate(flats) if flats else np.zeros(0, np.uint8))
-    return pa.ListArray.from_arrays(_offsets([len(f) for f in flats]), values, type=_BYTES), [1] * len(rows)
+    values = pa.array(np.concatenate(rows))
+    return pa.ListArray.from_arrays(_offsets([len(r) for r in rows]), values, type=_BYTES), [1] * len(rows)
+
+
+def _strips(strips) -> list[np.ndarray]:
+    return [_floats(3)(st) for st in strips]
 
 
 def _strips3_rows(rows) -> tuple[pa.Array, list[int]]:
     strips = [st for row in rows for st in row]
-    points, counts = _fixed_rows(strips, 3, _STRIPS3.value_type)
+    points, counts = _fixed_rows(3, _STRIPS3.value_type)(strips)
     return pa.ListArray.from_arrays(_offsets(counts), points, type=_STRIPS3), [len(row) for row in rows]
 
 
-# How a component's per-row data becomes the instances of a column: (rows) -> (instances, counts).
+# Each kind of component: (one row's data -> its normalised numpy form, checked when the row is
+# added; the rows held -> (instances, instance count per row), built when they are sent).
 _KINDS = {
-    "vec2": lambda rows: _fixed_rows(rows, 2, _VEC2),        # (N, 2) positions or vectors
-    "vec3": lambda rows: _fixed_rows(rows, 3, _VEC3),        # (N, 3) positions, vectors, translations
-    "quat": lambda rows: _fixed_rows(rows, 4, _QUAT),        # (N, 4) quaternions x, y, z, w
-    "rgba": lambda rows: _flat_rows(rows, np.uint32, _U32),  # (N,) colours packed 0xRRGGBBAA
-    "class_ids": lambda rows: _flat_rows(rows, np.uint16, _U16),
-    "floats": lambda rows: _flat_rows(rows, np.float32, _F32),   # (N,) radii
-    "blob": _blob_rows,                                      # one byte buffer (a JPEG, an image's pixels)
-    "strips3": _strips3_rows,                                # a list of (K, 3) line strips
+    "vec2": (_floats(2), _fixed_rows(2, _VEC2)),        # (N, 2) positions or vectors
+    "vec3": (_floats(3), _fixed_rows(3, _VEC3)),        # (N, 3) positions, vectors, translations
+    "quat": (_floats(4), _fixed_rows(4, _QUAT)),        # (N, 4) quaternions x, y, z, w
+    "rgba": (lambda v: np.asarray(v, np.uint32).reshape(-1), _flat_rows(_U32)),   # packed 0xRRGGBBAA
+    "class_ids": (lambda v: np.asarray(v, np.uint16).reshape(-1), _flat_rows(_U16)),
+    "floats": (lambda v: np.asarray(v, np.float32).reshape(-1), _flat_rows(_F32)),  # radii
+    "blob": (_bytes, _blob_rows),                       # one byte buffer (a JPEG, an image's pixels)
+    "strips3": (_strips, _strips3_rows),                # a list of (K, 3) line strips
 }
 
 
@@ -152,13 +162,14 @@ class Columns:
         """One row of `entity_path` at (frame, capture time t_ns, log time log_ns); each
         component a (descriptor, kind of `_KINDS`, data) triple."""
         key = (entity_path, tuple((d, k) for d, k, _ in components))
+        normalised = [_KINDS[k][0](data) for _, k, data in components]    # bad data fails here, alone
         rows = self._pending.get(key)
         if rows is None:
             rows = self._pending[key] = ([], [], [], [[] for _ in components])
         rows[0].append(frame)
         rows[1].append(t_ns)
         rows[2].append(log_ns)
-        for held, (_, _, data) in zip(rows[3], components):
+        for held, data in zip(rows[3], normalised):
             held.append(data)
 
     def clear(self) -> None:
@@ -173,7 +184,7 @@ class Columns:
         for (path, kinds), (frames, _, _, data) in pending.items():
             if len(frames) != 1:
                 raise ValueError(f"{path}: {len(frames)} rows held, send_as_rows sends one")
-            arrays = {descriptor: _KINDS[kind](rows)[0] for (descriptor, kind), rows in zip(kinds, data)}
+            arrays = {descriptor: _KINDS[kind][1](rows)[0] for (descriptor, kind), rows in zip(kinds, data)}
             if _log_arrow_msg is None or native is None:      # another SDK, or a test's stand-in
                 stream.log(path, [rr.DescribedComponentBatch(_Ready(a), d) for d, a in arrays.items()])
                 continue
@@ -186,7 +197,7 @@ class Columns:
         for (path, kinds), (frames, times_ns, log_ns, data) in pending.items():
             columns = []
             for (descriptor, kind), rows in zip(kinds, data):
-                instances, counts = _KINDS[kind](rows)
+                instances, counts = _KINDS[kind][1](rows)
                 columns.append(_Described(descriptor, pa.ListArray.from_arrays(_offsets(counts), instances)))
             timelines = {"frame": pa.array(frames, pa.int64()),
                          "capture_time": pa.array(times_ns, pa.duration("ns")),

@@ -151,10 +151,13 @@ class VizObserver:
             try:
                 self.logger.log(rec)
                 self.logged += 1
-                if self.group_s > 0 and not self._draining and hasattr(self.logger, "send_rows"):
-                    self.logger.send_rows()      # the group is done: its rows go out now
             except Exception as exc:
                 self._note_error(exc)
+            if self.group_s > 0 and not self._draining and hasattr(self.logger, "send_rows"):
+                try:
+                    self.logger.send_rows()      # the group is done: its rows go out now
+                except Exception as exc:
+                    self._note_error(exc)
             self.worker_cpu_s += time.thread_time() - c0
         if self.stream is None:
             return
