@@ -19,11 +19,13 @@ thread that runs this off the control loop is `ui/observer.py`. Nothing here own
 Arrow lengths on the image are `arrow_scale_px` per unit: v̂_g is a unit vector, the feature
 arrow is the low-passed feature action that enters the blend, the command arrow is v (|v| <= 1).
 
-Cost (issue 14: < 3 ms of CPU a frame, all threads): the rows logged every frame are built as
-Arrow arrays by `ui/batches.py` (Rerun's archetype converters cost more than the rows' data),
-the plots' samples leave in columns of `viz.plot_batch_s` (`ui/scalars.py`), everything that
-does not change is static (`log_scene`), and the camera image is JPEG-encoded once per frame
-for every sink of the stream (file and server alike).
+Cost (issue 14: < 3 ms of CPU a frame, all threads): the rows logged every frame are held as
+numpy data for the observer's group of records (`viz.group_s`) and sent as one chunk per
+entity, built in Arrow with Rerun's own types (`ui/batches.py`: Rerun's archetype converters
+cost more than the rows' data); alone (`hold_records` 1) a record's rows go out as rows. The
+plots' samples leave in columns of `viz.plot_batch_s` (`ui/scalars.py`), everything that does
+not change is static (`log_scene`), and the camera image is JPEG-encoded once per frame for
+every sink of the stream (file and server alike).
 """
 from __future__ import annotations
 
@@ -76,6 +78,7 @@ class VizParams:
     texture_map_period_s: float = 0.5
     plot_batch_s: float = 0.25
     queue_size: int = 16
+    group_s: float = 0.2
     close_timeout_s: float = 5.0
     worker_nice: int = 5
     theta_cs_hat_rad: float = math.radians(60.0)   # paper (simulation)
@@ -95,6 +98,7 @@ class VizParams:
             image_plane_m=v["image_plane_m"], texture_map_period_s=v["texture_map_period_s"],
             plot_batch_s=v["plot_batch_s"],
             floor_max_px=v["floor_max_px"], queue_size=v["queue_size"], worker_nice=v["worker_nice"],
+            group_s=v["group_s"],
             close_timeout_s=v["close_timeout_s"], theta_cs_hat_rad=math.radians(a["theta_cs_hat_deg"]),
             r_px=a["r_px"], s_px=a["s_px"])
 
@@ -208,8 +212,11 @@ class RerunLogger:
         self._plan_blind = None
         self._stages: list[str] = []      # latency series, in their order on the LATENCY entity
         self._plots = ScalarColumns(params.plot_batch_s)   # every plot sample, sent in columns
-        self._rows = B.Rows()               # this record's rows, sent together at its end
+        self._cols = B.Columns()            # the rows of the records held, one chunk per entity at send_rows()
+        self.hold_records = 1               # records whose rows are held before they go (the observer's group)
+        self._held = 0
         self._frame, self._t_s = 0, 0.0    # of the record being logged: where its samples go
+        self._t_ns = self._log_ns = 0
         self.dropped = 0          # set by the observer, logged as metrics/viz_dropped
         self._dropped_logged = -1
         self.last_log_ms = float("nan")
@@ -225,6 +232,7 @@ class RerunLogger:
         t0 = time.perf_counter()
         r = self.rec
         self._frame, self._t_s = int(rec.frame_index), float(rec.t_s)
+        self._t_ns, self._log_ns = round(1e9 * self._t_s), time.time_ns()   # as set_time rounds
         B.set_frame_time(r, self._frame, self._t_s)
         try:
             if rec.image is None and rec.frontend is None:
@@ -243,8 +251,23 @@ class RerunLogger:
                     self._plots.flush(r)
                 self._log_text(rec)
         finally:                            # what was built, at this record's time, even if a part failed
-            self._rows.send(r)
+            self._held += 1
+            if self._held >= self.hold_records:
+                self.send_rows()
         self.last_log_ms = (time.perf_counter() - t0) * 1e3
+
+    def send_rows(self) -> None:
+        """Send the rows of the records held (`hold_records`; the observer calls this when its
+        group is done): one chunk per entity."""
+        if self._held == 1 and self.hold_records == 1:
+            self._cols.send_as_rows(self.rec)   # one record: as rows, merged by Rerun's batcher
+        else:
+            self._cols.send(self.rec)
+        self._held = 0
+
+    def _row(self, path: str, *components) -> None:
+        """A row of `path` at the record's frame and times; components (descriptor, kind, data)."""
+        self._cols.add(path, self._frame, self._t_ns, self._log_ns, *components)
 
     def _log_camera(self, rec: LoopRecord) -> None:
         r, p = self.rec, self.p
@@ -256,7 +279,7 @@ class RerunLogger:
                 img = cv2.resize(img, None, fx=p.image_scale, fy=p.image_scale, interpolation=cv2.INTER_AREA)
             ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, p.jpeg_quality])
             if ok:
-                self._rows.add(E.IMAGE, B.blob(_IMAGE_BLOB, jpg))
+                self._row(E.IMAGE, (_IMAGE_BLOB, "blob", jpg))
 
         # features coloured by charge (no navigation step: all neutral); rejected tracks grey
         if nav is not None:
@@ -266,10 +289,10 @@ class RerunLogger:
             colors = O.charge_colors_packed(np.zeros(len(pts)))
         else:
             pts, colors = np.zeros((0, 2)), np.zeros(0, np.uint32)
-        self._rows.add(E.FEATURES, B.vec2(_POINTS_POS, pts), B.rgba(_POINTS_RGBA, colors))
+        self._row(E.FEATURES, (_POINTS_POS, "vec2", pts), (_POINTS_RGBA, "rgba", colors))
         outliers = fe.outliers_px if fe is not None else np.zeros((0, 2))
         if len(outliers) or self._outliers_shown:     # none after none: the view already shows none
-            self._rows.add(E.OUTLIERS, B.vec2(_POINTS_POS, outliers))
+            self._row(E.OUTLIERS, (_POINTS_POS, "vec2", outliers))
             self._outliers_shown = len(outliers) > 0
 
         # field map and zones (Fig. 5c); the charge map (Fig. 5b) depends on the goal alone
@@ -277,9 +300,9 @@ class RerunLogger:
         f_map = apf.field_map(pts if nav is not None else np.zeros((0, 2)), g, self._field_grid,
                               p.theta_cs_hat_rad, p.r_px, p.s_px)
         zones = O.zones_from_field(f_map, g)
-        self._rows.add(E.FIELD, B.vec2(_ARROWS_VEC, O.field_arrows(f_map, self._field_len_px)),
-              B.class_ids(_ARROWS_CLASS, zones))
-        self._rows.add(E.ZONES, B.blob(_SEG_BUFFER, zones))
+        self._row(E.FIELD, (_ARROWS_VEC, "vec2", O.field_arrows(f_map, self._field_len_px)),
+                  (_ARROWS_CLASS, "class_ids", zones))
+        self._row(E.ZONES, (_SEG_BUFFER, "blob", zones))
         g_key = g.tobytes()                 # the goal rarely changes between frames: skip the test then
         if g_key != self._goal_unturned and O.goal_turned(g, self._goal_logged, p.charge_redraw_rad):
             q_map = O.charge_map(self._w, self._h, p.charge_cols, p.charge_rows, g, self._center, p.theta_cs_hat_rad)
@@ -294,20 +317,20 @@ class RerunLogger:
         vel[0] = g
         if nav is not None:
             vel[1], vel[2] = nav.v_f_filtered_img, nav.v_img
-        self._rows.add(E.VELOCITY, B.vec2(_ARROWS_VEC, vel * p.arrow_scale_px))
+        self._row(E.VELOCITY, (_ARROWS_VEC, "vec2", vel * p.arrow_scale_px))
 
     def _log_pose(self, rec: LoopRecord) -> None:
         r = self.rec
         pose = rec.pose_true if rec.pose_true is not None else rec.pose_est
         if pose is not None:
-            self._rows.add(E.DRONE, B.vec3(_TF_TRANSLATION, pose.position_m), B.quat(_TF_QUAT, pose.quat_xyzw))
+            self._row(E.DRONE, (_TF_TRANSLATION, "vec3", pose.position_m), (_TF_QUAT, "quat", pose.quat_xyzw))
             cmd = np.asarray(rec.cmd_body_mps, float).reshape(-1)[:2]
-            self._rows.add(E.CMD_VEL, B.vec3(_ARROWS3_VEC, (cmd[0], cmd[1], 0.0)))
+            self._row(E.CMD_VEL, (_ARROWS3_VEC, "vec3", (cmd[0], cmd[1], 0.0)))
             self._track_dirty |= self._track.add(pose.position_m, bool(rec.tracked))
         if (rec.pose_true is not None and rec.pose_est is not None
                 and rec.pose_true is not rec.pose_est
                 and not np.allclose(rec.pose_true.position_m, rec.pose_est.position_m, atol=1e-6)):
-            self._rows.add(E.ESTIMATE, B.vec3(_POINTS3_POS, rec.pose_est.position_m))
+            self._row(E.ESTIMATE, (_POINTS3_POS, "vec3", rec.pose_est.position_m))
             self._track_dirty |= self._track_est.add(rec.pose_est.position_m)
         flag_changed = self._last_tracked is not None and rec.tracked != self._last_tracked
         if self._track_dirty and (flag_changed or rec.t_s - self._track_logged_t >= self.p.trajectory_period_s):
@@ -316,8 +339,8 @@ class RerunLogger:
 
     def _log_trajectory(self) -> None:
         strips, colors, radii = O.trajectory_strips(self._track, self._track_est)
-        self._rows.add(E.TRAJECTORY, B.strips3(_STRIPS3, strips),
-              B.rgba(_STRIPS3_RGBA, O.pack_rgba(colors) if colors else []), B.floats(_STRIPS3_RADII, radii))
+        self._row(E.TRAJECTORY, (_STRIPS3, "strips3", [np.array(st, np.float32) for st in strips]),  # copies: the track changes
+                  (_STRIPS3_RGBA, "rgba", O.pack_rgba(colors) if colors else []), (_STRIPS3_RADII, "floats", radii))
         self._track_dirty = False
 
     def _log_plan(self, rec: LoopRecord) -> None:
@@ -454,7 +477,7 @@ class RerunLogger:
             self._log_trajectory()
         if self._map_pending is not None:
             self._log_texture_map()
-        self._rows.send(self.rec)
+        self.send_rows()
 
     def log_message(self, text: str, level: str = "INFO") -> None:
         self.rec.log(E.LOG, rr.TextLog(text, level=level))
