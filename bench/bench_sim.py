@@ -32,10 +32,7 @@ tree against REV's, interleaved: per world, `--repeat` rounds, each one run of e
 fresh process (the order alternating round by round, so both see the same load), from REV's
 files extracted to a temporary directory (`git archive`) and run with this interpreter; per
 run its wall and CPU time a frame by process and the load, then the medians and whether both
-versions gave the same summary (they must: bit-identical results). `--detect-thread both` runs
-this tree twice a round, with and without the render child's detection thread
-(drivers/sim/render_process.py `DETECT_THREAD`; `on`/`off`: one of them; default: as the code
-sets it).
+versions gave the same summary (they must: bit-identical results).
 """
 from __future__ import annotations
 
@@ -261,10 +258,7 @@ sys.path.insert(0, os.getcwd())
 from groundstation.cli._runs import Scenario, run_one
 from groundstation.config import load_config
 from drivers.sim.world import load_world
-world, state, seed, detect_thread = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
-if detect_thread:
-    import drivers.sim.render_process as rp
-    rp.DETECT_THREAD = detect_thread == "on"
+world, state, seed = sys.argv[1], sys.argv[2], int(sys.argv[3])
 w, m = f"configs/worlds/{world}.yaml", f"configs/missions/{world}.yaml"
 load_world(w)
 cfg = load_config()
@@ -289,25 +283,21 @@ def extract_revision(rev: str) -> Path:
     return out
 
 
-def one_run(root: Path, world: str, state: str, seed: int, detect_thread: str = "") -> dict:
-    out = subprocess.run([sys.executable, "-c", ONE_RUN, world, state, str(seed), detect_thread], cwd=root,
+def one_run(root: Path, world: str, state: str, seed: int) -> dict:
+    out = subprocess.run([sys.executable, "-c", ONE_RUN, world, state, str(seed)], cwd=root,
                          capture_output=True, text=True, timeout=1800)
     if out.returncode:
         raise RuntimeError(f"run in {root} failed: {out.stderr.strip().splitlines()[-1:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def versus(world: str, state: str, seed: int, repeat: int, rev: str, base_root: Path, detect_thread: str) -> dict:
-    """This tree's process pipeline against REV's, interleaved (module docstring); `both`: this
-    tree with and without the render child's detection thread."""
-    kinds = {"both": [("on", "thread on"), ("off", "thread off")], "on": [("on", "thread on")],
-             "off": [("off", "thread off")]}.get(detect_thread, [("", "this tree")])
-    roots = {label: (ROOT, dt) for dt, label in kinds}
-    roots[f"@{rev}"] = (base_root, "")
+def versus(world: str, state: str, seed: int, repeat: int, rev: str, base_root: Path) -> dict:
+    """This tree's process pipeline against REV's, interleaved (module docstring)."""
+    roots = {"this tree": ROOT, f"@{rev}": base_root}
     runs: dict[str, list] = {k: [] for k in roots}
     for i in range(repeat):
         for key in (list(roots) if i % 2 == 0 else list(roots)[::-1]):
-            runs[key].append(one_run(*roots[key][:1], world, state, seed, roots[key][1]))
+            runs[key].append(one_run(roots[key], world, state, seed))
     summaries = [r["summary"] for v in runs.values() for r in v]
     return {"world": world, "state": state, "seed": seed, "repeat": repeat, "baseline": rev, "runs": runs,
             "identical_results": all(x == summaries[0] for x in summaries),
@@ -345,9 +335,6 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--baseline", metavar="REV", default=None,
                     help="instead: this tree's process pipeline against REV's, interleaved (e.g. main)")
-    ap.add_argument("--detect-thread", choices=("default", "on", "off", "both"), default="default",
-                    help="with --baseline: the render child's detection thread in this tree's runs "
-                         "(drivers/sim/render_process.py DETECT_THREAD; both: two rows)")
     args = ap.parse_args()
     worlds = args.world or ["paper_textured", "paper_plain_strip"]
     base_root = None
@@ -360,7 +347,7 @@ def main() -> int:
     busy = spin() if args.busy else None
     try:
         if base_root is not None:
-            out = [versus(w, args.state, args.seed, max(1, args.repeat), args.baseline, base_root, args.detect_thread)
+            out = [versus(w, args.state, args.seed, max(1, args.repeat), args.baseline, base_root)
                    for w in worlds]
         else:
             out = [bench(w, args.state, args.seed, max(1, args.repeat)) for w in worlds]

@@ -38,7 +38,10 @@ ms); the detection of some frames in the front-end child (2 in 3, 1 in 2, or whe
 are waiting in the render child: the same corners, but a detector that skips frames starts from
 older provisional thresholds and costs 2.3-2.5 ms instead of 2.25; +0.2-0.3 ms of CPU a frame,
 wall 4.28-4.61 against 4.16-4.18); nice +5 / +10 for the front-end child (8.7 / 5.8 against 4.9
-ms: others' processes then win); pinning the children to cores (4.1-4.7 against 4.4, noise).
+ms: others' processes then win); pinning the children to cores (4.1-4.7 against 4.4, noise);
+the render child detecting on a second thread of its own while it renders the next capture
+(measured on a quiet machine, 16:47, 4 rounds interleaved: 4.12 / 3.73 ms a frame against 3.76 /
+3.45 without; +0.1-0.25 ms of CPU in the child).
 The children's CPU is their work: messages and copies are ~0.25 ms a frame of the 6.9.
 
 Frames travel through `FrameRing`: anonymous shared memory (`mmap(-1)`, MAP_SHARED) made

@@ -9,7 +9,6 @@ import signal
 import numpy as np
 import pytest
 
-from drivers.sim import render_process
 from drivers.sim.camera import SimCamera, SimCameraParams
 from drivers.synthetic import textured_floor
 from drivers.sim.world import World
@@ -124,17 +123,14 @@ def faulty_config(pipeline):
 
 
 @pytest.mark.parametrize("state", ["mocap", "vo"])
-def test_summary_and_trajectory_are_identical_in_processes_threads_and_in_line(tmp_path, monkeypatch, state):
+def test_summary_and_trajectory_are_identical_in_processes_threads_and_in_line(tmp_path, state):
     shm_before = set(os.listdir("/dev/shm"))
     runs = {mode: run_one(Scenario(faulty_config(mode), WORLD, short_mission(tmp_path), state), 3)[0]
             for mode in ("off", "thread", "process")}
-    monkeypatch.setattr(render_process, "DETECT_THREAD", True)      # the render child's detection thread
-    runs["process, detection thread"] = run_one(Scenario(faulty_config("process"), WORLD, short_mission(tmp_path),
-                                                         state), 3)[0]
     a = runs["off"]
     assert a.summary["frames"] > 90
     for mode, b in runs.items():
-        assert b.pipeline == mode.split(",")[0] and b.pipeline_note == ""
+        assert b.pipeline == mode and b.pipeline_note == ""
         assert {k: v for k, v in a.summary.items() if k not in WALL_CLOCK} == \
             {k: v for k, v in b.summary.items() if k not in WALL_CLOCK}
         assert a.rows == b.rows
@@ -280,9 +276,7 @@ class FailingDetector(FeatureTracker):
         return super().detect(gray, masked_rows)
 
 
-@pytest.mark.parametrize("thread", [False, True])
-def test_a_detection_that_fails_in_the_render_child_gives_one_error_naming_it_and_no_child_left(monkeypatch, thread):
-    monkeypatch.setattr(render_process, "DETECT_THREAD", thread)     # on the child's thread, or in turn
+def test_a_detection_that_fails_in_the_render_child_gives_one_error_naming_it_and_no_child_left():
     FailingDetector.calls = 0
     cam = SimCamera(tex_world(), CAM, SimCameraParams(), seed=2)
     procs = ProcessPipeline(FailingDetector(FrontendParams.from_config(load_config()), CAM), cam.frame_nbytes, wait_s=5.0)
