@@ -24,11 +24,15 @@ Detection goes with the render because the two children then weigh about the sam
 bench/bench_sim.py prints each process's CPU a frame): with two cores the wall time a frame is
 bound by the busiest process and by half the sum.
 
-Captures go to the children two to a message (`BATCH`; the parent sends what it holds as soon
-as it would wait): every wake-up of a child costs a context switch and cold caches on a 2-core
-machine running three processes; measured interleaved in one run, 8.6 against 9.5 ms of CPU a frame
-(medians of 4 runs each, paper_textured, the machine loaded by others: load 3.4-10). A frame's ~4.5 frames of slack between capture and delivery
-leave room for the one frame it may wait.
+Captures go to the render child one to a message, as soon as they are planned (`BATCH`; with
+more, the parent holds them and sends what it holds as soon as it would wait). Measured
+interleaved in one process (paper_textured, medians of 4 runs; 2026-12-15 16:49): on a quiet
+machine one a message runs 9.42x real time against 8.79x for two (paper_plain_strip 10.19x
+against 9.83x; three and four were worse still, 5.4x and 4.3x at load ~1: they use up the ~4.5
+frames of slack between capture and delivery); with the other core busy two did a little
+better (6.47x against 6.25x), and on a machine loaded by others (load 3.4-10) two cost 8.6
+against 9.5 ms of CPU a frame: every wake-up of a child costs a context switch and cold caches.
+The default is for a machine that runs this simulation (study workers run in line anyway).
 
 Measured and dropped (2026-12-15, interleaved with this layout, medians of 4-5 runs, the machine
 loaded by others, load 2.6-4.9, so only differences beyond ~0.3 ms count): the parent rendering
@@ -79,7 +83,7 @@ WAIT_S = 60.0               # ours: a frame takes milliseconds; a minute without
 POLL_S = 0.25               # ours: how often a wait checks that the children are alive
 STOP_S = 5.0                # ours: a child's time to finish after the stop message
 DEFAULT_SLOTS = 12          # ours: > the captures in flight (latency 150 ms = ~5 frames), render-ahead, the tracked one
-BATCH = 2                   # ours: captures per message (fewer wake-ups of the children; costs a frame of the ~4.5 of slack)
+BATCH = 1                   # ours: captures per message (more: fewer wake-ups, but a frame of the ~4.5 of slack each; module docstring)
 PR_SET_PDEATHSIG = 1        # linux/prctl.h
 
 
