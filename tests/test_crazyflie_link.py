@@ -32,6 +32,7 @@ from sim_process import ProcessSim, simulator_froze
 
 FAST = dict(connect_retries=1, takeoff_speed_mps=0.6, landing_speed_mps=0.5, settle_timeout_s=1.5)
 WAIT_S = 10.0           # wall-clock bound on a wait (a failure bound, not a figure)
+EARLY_SILENCE_S = 0.05  # packets come every ~10 ms: a silence older than this when a freeze is asked is not its
 
 
 @pytest.fixture
@@ -494,16 +495,25 @@ def test_no_false_alarm_on_a_lossy_slow_link(process_sim, cache):
 
 
 def test_a_freeze_of_the_simulator_is_told_from_a_silent_link(process_sim, cache):
-    """What lets the tests above excuse a loss: a frozen simulator is told apart from a cut."""
+    """What lets the tests above excuse a loss: a frozen simulator is told apart from a cut.
+    A silence that began well before the freeze was asked for (this test's own process stalled
+    by the machine's load: seen once with three suites at once on two cores) says nothing about
+    the freeze, so the freeze is tried again on a new link, at most three times."""
     sim = process_sim
-    link = _connect(sim, cache)
-    try:
-        _newest_seq(link)
-        sim.freeze(0.5)                                 # returns when it thaws
-        assert _wait_until(lambda: link.losses, WAIT_S)
-        assert "did not run" in simulator_froze(link.losses[0], sim.frozen_spans(), link.config.lost_timeout_s)
-    finally:
-        link.close()
+    for _ in range(3):
+        link = _connect(sim, cache)
+        try:
+            _newest_seq(link)
+            t_asked = time.monotonic()
+            sim.freeze(0.5)                             # returns when it thaws
+            assert _wait_until(lambda: link.losses, WAIT_S)
+            loss, timeout_s = link.losses[0], link.config.lost_timeout_s
+        finally:
+            link.close()
+        if loss["silence_s"] is None or loss["t_lost_s"] - loss["silence_s"] > t_asked - EARLY_SILENCE_S:
+            break
+        warnings.warn(f"the link fell silent before the freeze was asked for: {loss}; again")
+    assert "did not run" in simulator_froze(loss, sim.frozen_spans(), timeout_s)
     link = _connect(sim, cache)
     try:
         sim.cut("silent")
