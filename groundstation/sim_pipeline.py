@@ -24,15 +24,15 @@ Detection goes with the render because the two children then weigh about the sam
 bench/bench_sim.py prints each process's CPU a frame): with two cores the wall time a frame is
 bound by the busiest process and by half the sum.
 
-Captures go to the render child one to a message, as soon as they are planned (`BATCH`; with
-more, the parent holds them and sends what it holds as soon as it would wait). Measured
+Each capture goes to the render child as soon as it is planned, one a message, and each frame
+on down the chain the same way. Holding captures to send several a message was measured
 interleaved in one process (paper_textured, medians of 4 runs; 2026-12-15 16:49): on a quiet
-machine one a message runs 9.42x real time against 8.79x for two (paper_plain_strip 10.19x
+machine one a message ran 9.42x real time against 8.79x for two (paper_plain_strip 10.19x
 against 9.83x; three and four were worse still, 5.4x and 4.3x at load ~1: they use up the ~4.5
 frames of slack between capture and delivery); with the other core busy two did a little
 better (6.47x against 6.25x), and on a machine loaded by others (load 3.4-10) two cost 8.6
 against 9.5 ms of CPU a frame: every wake-up of a child costs a context switch and cold caches.
-The default is for a machine that runs this simulation (study workers run in line anyway).
+One a message is for a machine that runs this simulation (study workers run in line anyway).
 
 Measured and dropped (2026-12-15, interleaved with this layout, medians of 4-5 runs, the machine
 loaded by others, load 2.6-4.9, so only differences beyond ~0.3 ms count): the parent rendering
@@ -83,7 +83,6 @@ WAIT_S = 60.0               # ours: a frame takes milliseconds; a minute without
 POLL_S = 0.25               # ours: how often a wait checks that the children are alive
 STOP_S = 5.0                # ours: a child's time to finish after the stop message
 DEFAULT_SLOTS = 12          # ours: > the captures in flight (latency 150 ms = ~5 frames), render-ahead, the tracked one
-BATCH = 1                   # ours: captures per message (more: fewer wake-ups, but a frame of the ~4.5 of slack each; module docstring)
 PR_SET_PDEATHSIG = 1        # linux/prctl.h
 
 
@@ -200,22 +199,20 @@ def _frontend_main(tracker, ring: FrameRing, conn_in, conn_out, parent_pid: int)
         if msg[0] == "stop":                             # with the render child's CPU time, and ours
             conn_out.send(("stop", {"render_s": msg[1], "frontend_s": time.process_time()}))
             return
-        if msg[0] != "frames":
+        if msg[0] != "frame":
             conn_out.send(msg)                           # a render "error": pass it on
             return
-        out = []
-        for seq, slot, shape, t_s, extra, corners in msg[1]:
-            try:
-                image = ring.array(slot, shape)          # kept by the tracker: the slot is freed after the next frame
-                if corners is None:
-                    result = tracker.process(image, t_s)
-                else:
-                    result = tracker.process(image, t_s, None, lambda: corners)
-            except Exception as exc:                     # noqa: BLE001 - reported to the parent
-                conn_out.send(("error", seq, f"front end: {error_message(exc)}"))
-                return
-            out.append((seq, slot, shape, t_s, extra, result))
-        conn_out.send(("frames", out))
+        _, seq, slot, shape, t_s, extra, corners = msg
+        try:
+            image = ring.array(slot, shape)              # kept by the tracker: the slot is freed after the next frame
+            if corners is None:
+                result = tracker.process(image, t_s)
+            else:
+                result = tracker.process(image, t_s, None, lambda: corners)
+        except Exception as exc:                         # noqa: BLE001 - reported to the parent
+            conn_out.send(("error", seq, f"front end: {error_message(exc)}"))
+            return
+        conn_out.send(("frame", seq, slot, shape, t_s, extra, result))
 
 
 class ProcessPipeline:
@@ -223,12 +220,11 @@ class ProcessPipeline:
     (`add_child`), and the results on their way back (`fetch`)."""
 
     def __init__(self, tracker, slot_bytes: int, n_slots: int = DEFAULT_SLOTS, wait_s: float = WAIT_S,
-                 detect_in_render: bool = True, batch: int = BATCH):
+                 detect_in_render: bool = True):
         self.tracker_proxy = ProcessTracker(tracker)
         self.render_hook = DetectHook(tracker) if detect_in_render else None
         self.ring = FrameRing(n_slots, slot_bytes)
-        self.wait_s, self.batch = wait_s, max(1, int(batch))
-        self.before_wait: Callable[[], None] | None = None   # the render side's flush (RenderProcess)
+        self.wait_s = wait_s
         ctx = mp.get_context("fork")
         self.frontend_in, self.render_out = ctx.Pipe(duplex=False)     # render child -> front end
         self._results, fe_out = ctx.Pipe(duplex=False)                 # front end -> parent
@@ -259,10 +255,7 @@ class ProcessPipeline:
         raise PipelineError(f"simulation pipeline: the pipe to the {role} process broke")
 
     def _receive(self) -> None:
-        """Wait (bounded) for the next front-end results; copy their images and free their slots.
-        Captures still held for a batch are sent first when it would wait."""
-        if self.before_wait is not None and not self._results.poll(0):
-            self.before_wait()
+        """Wait (bounded) for the next front-end result; copy its image and free the slot before."""
         deadline = time.monotonic() + self.wait_s
         while not self._results.poll(POLL_S):
             self.check_children()
@@ -272,14 +265,14 @@ class ProcessPipeline:
             msg = self._results.recv()
         except EOFError:
             self.broken("front-end")
-        if msg[0] != "frames":
+        if msg[0] != "frame":
             raise PipelineError(f"simulation pipeline: {msg[2] if msg[0] == 'error' else 'stopped unexpectedly'}")
-        for seq, slot, shape, t_s, extra, result in msg[1]:
-            image = self.ring.array(slot, shape).copy()
-            if self._tracked_slot is not None:           # the front end is done with the frame before
-                self.ring.release(self._tracked_slot)
-            self._tracked_slot = slot
-            self._done[seq] = (image, t_s, extra, result)
+        _, seq, slot, shape, t_s, extra, result = msg
+        image = self.ring.array(slot, shape).copy()
+        if self._tracked_slot is not None:               # the front end is done with the frame before
+            self.ring.release(self._tracked_slot)
+        self._tracked_slot = slot
+        self._done[seq] = (image, t_s, extra, result)
 
     def _discard(self, timeout_s: float) -> None:
         """Read what is left in the results pipe (on close): results nobody waits for, and the

@@ -37,6 +37,20 @@ def tex_world():
     return World("tex", None, f, 0.005, (-3.0, -3.0), (0.0, 0.0, 0.0))
 
 
+class StraightFlight:
+    """Poses along +x at 0.3 m/s, 1 m up, in 5 ms steps, as the batch runner polls a camera;
+    `t` is the time polled last."""
+
+    def __init__(self):
+        self.hist, self.t = PoseBuffer(), 0.0
+        self.hist.add(Pose(0.0, np.array([0.0, 0.0, 1.0])))
+
+    def step(self, cam) -> list:
+        self.t = round(self.t + 0.005, 9)
+        self.hist.add(Pose(self.t, np.array([0.3 * self.t, 0.0, 1.0])))
+        return cam.poll(self.t, self.hist.attitude_position_at)
+
+
 def polled(pipelined, seconds=1.6, seed=4, after_s=0.0):
     """Frames of a camera polled like the batch runner (moving along +x), and those its
     on_frame hook saw. `pipelined`: False, True (a render thread) or "process" (a render child
@@ -48,16 +62,13 @@ def polled(pipelined, seconds=1.6, seed=4, after_s=0.0):
         cam.start_process_pipeline(procs)
     elif pipelined:
         cam.start_pipeline(seen.append)
-    hist, out, t = PoseBuffer(), [], 0.0
-    hist.add(Pose(0.0, np.array([0.0, 0.0, 1.0])))
+    flight, out = StraightFlight(), []
     try:
-        while t < seconds + after_s:
-            if t >= seconds and pipelined:
+        while flight.t < seconds + after_s:
+            if flight.t >= seconds and pipelined:
                 cam.stop_pipeline()
                 pipelined = False
-            t = round(t + 0.005, 9)
-            hist.add(Pose(t, np.array([0.3 * t, 0.0, 1.0])))
-            out += cam.poll(t, hist.attitude_position_at)
+            out += flight.step(cam)
         cam.stop_pipeline()
     finally:
         if procs is not None:
@@ -247,19 +258,16 @@ def test_a_child_that_stops_answering_gives_one_error_after_the_wait_not_a_hang(
     cam.start_process_pipeline(procs)
     frontend = next(p for p in mp.active_children() if p.name == "sim-frontend")
     os.kill(frontend.pid, signal.SIGSTOP)
-    hist, t = PoseBuffer(), 0.0
-    hist.add(Pose(0.0, np.array([0.0, 0.0, 1.0])))
+    flight = StraightFlight()
     try:
         with pytest.raises(PipelineError, match=r"^simulation pipeline: no frame from the children for 1 s$"):
-            while t < 2.0:
-                t = round(t + 0.005, 9)
-                hist.add(Pose(t, np.array([0.3 * t, 0.0, 1.0])))
-                cam.poll(t, hist.attitude_position_at)
+            while flight.t < 2.0:
+                flight.step(cam)
     finally:
         os.kill(frontend.pid, signal.SIGCONT)
         cam.stop_pipeline(abort=True)
         procs.close()
-    assert t < 1.0                  # the first frame due (at ~0.15 s) was the one waited for
+    assert flight.t < 1.0           # the first frame due (at ~0.15 s) was the one waited for
     assert not mp.active_children()
 
 
@@ -281,16 +289,13 @@ def test_a_detection_that_fails_in_the_render_child_gives_one_error_naming_it_an
     cam = SimCamera(tex_world(), CAM, SimCameraParams(), seed=2)
     procs = ProcessPipeline(FailingDetector(FrontendParams.from_config(load_config()), CAM), cam.frame_nbytes, wait_s=5.0)
     cam.start_process_pipeline(procs)
-    hist, t = PoseBuffer(), 0.0
-    hist.add(Pose(0.0, np.array([0.0, 0.0, 1.0])))
+    flight = StraightFlight()
     try:
         with pytest.raises(PipelineError, match=r"^simulation pipeline: render: ValueError: corner response failed$"):
-            while t < 3.0:
-                t = round(t + 0.005, 9)
-                hist.add(Pose(t, np.array([0.3 * t, 0.0, 1.0])))
-                cam.poll(t, hist.attitude_position_at)
+            while flight.t < 3.0:
+                flight.step(cam)
     finally:
         cam.stop_pipeline(abort=True)
         procs.close()
-    assert t < 1.5                  # the failed frame (the 20th, delivered at ~0.8 s) was the one
+    assert flight.t < 1.5           # the failed frame (the 20th, delivered at ~0.8 s) was the one
     assert not mp.active_children()

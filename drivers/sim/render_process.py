@@ -37,17 +37,15 @@ def _render_main(camera, ring, conn, out, hook, parent_pid: int) -> None:
             conn.send(camera.render_state())
             out.send(("stop", time.process_time()))
             return
-        done = []
-        for c, slot, R, p, start in msg[1]:
-            try:
-                frame = camera._produce(c, R, p, start)
-                ring.array(slot, frame.image.shape)[...] = frame.image
-                extra = hook(frame.image) if hook is not None else None
-            except Exception as exc:                     # noqa: BLE001 - reported down the chain
-                out.send(("error", c.seq, f"render: {error_message(exc)}"))
-                return
-            done.append((c.seq, slot, frame.image.shape, frame.t_s, camera.last_truth, extra))
-        out.send(("frames", done))
+        _, c, slot, R, p, start = msg
+        try:
+            frame = camera._produce(c, R, p, start)
+            ring.array(slot, frame.image.shape)[...] = frame.image
+            extra = hook(frame.image) if hook is not None else None
+        except Exception as exc:                         # noqa: BLE001 - reported down the chain
+            out.send(("error", c.seq, f"render: {error_message(exc)}"))
+            return
+        out.send(("frame", c.seq, slot, frame.image.shape, frame.t_s, camera.last_truth, extra))
 
 
 class Pending:
@@ -78,27 +76,17 @@ class RenderProcess:
                                  getattr(pipeline, "render_hook", None), os.getpid()))
         child_conn.close()
         pipeline.add_child("render", self.proc)
-        pipeline.before_wait = self.flush
         self._stopped = False
-        self._batch: list[tuple] = []
 
     def submit(self, capture, R_world_from_body, position_m, exposure_start) -> Pending:
-        """Queue a planned capture; sent with the next ones (`pipeline.batch` a message), or as
-        soon as the pipeline would wait for a result."""
+        """Send a planned capture to the child (a free slot first: waits while all are in flight)."""
         slot = self.pipeline.acquire_slot()
-        self._batch.append((capture, slot, R_world_from_body, position_m, exposure_start))
-        if len(self._batch) >= self.pipeline.batch:
-            self.flush()
+        if not self._stopped:
+            try:
+                self._conn.send(("capture", capture, slot, R_world_from_body, position_m, exposure_start))
+            except OSError:
+                self.pipeline.broken("render")
         return Pending(self.pipeline, capture.seq)
-
-    def flush(self) -> None:
-        if not self._batch or self._stopped:
-            return
-        batch, self._batch = self._batch, []
-        try:
-            self._conn.send(("captures", batch))
-        except OSError:
-            self.pipeline.broken("render")
 
     def stop(self) -> dict | None:
         """Ask the child to stop; its render state, or None when it is gone or does not answer
