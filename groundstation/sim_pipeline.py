@@ -68,8 +68,10 @@ multiprocessing or Dask worker cannot have children); the caller falls back to t
 from __future__ import annotations
 
 import ctypes
+import math
 import mmap
 import multiprocessing as mp
+import multiprocessing.connection as mp_connection
 import os
 import signal
 import time
@@ -107,13 +109,18 @@ class FrameRing:
         self.n_slots, self.slot_bytes = int(n_slots), int(slot_bytes)
         self._mem = mmap.mmap(-1, self.n_slots * self.slot_bytes)      # MAP_SHARED | MAP_ANONYMOUS
         self._free = deque(range(self.n_slots))
+        self._views: dict[tuple, np.ndarray] = {}      # (slot, shape) -> its view: made once
 
     def array(self, slot: int, shape: tuple[int, ...]) -> np.ndarray:
         """The slot's bytes as a uint8 array of `shape` (a view: copy it to keep it)."""
-        n = int(np.prod(shape))
-        if n > self.slot_bytes:
-            raise ValueError(f"frame of {n} bytes does not fit a slot of {self.slot_bytes}")
-        return np.frombuffer(self._mem, np.uint8, n, slot * self.slot_bytes).reshape(shape)
+        view = self._views.get((slot, shape))
+        if view is None:
+            n = math.prod(shape)
+            if n > self.slot_bytes:
+                raise ValueError(f"frame of {n} bytes does not fit a slot of {self.slot_bytes}")
+            view = self._views[(slot, tuple(shape))] = np.frombuffer(
+                self._mem, np.uint8, n, slot * self.slot_bytes).reshape(shape)
+        return view
 
     def acquire(self) -> int | None:
         return self._free.popleft() if self._free else None
@@ -122,6 +129,7 @@ class FrameRing:
         self._free.append(slot)
 
     def close(self) -> None:
+        self._views.clear()
         try:
             self._mem.close()
         except BufferError:         # a view still exported: the mapping goes with the process
@@ -274,16 +282,17 @@ class ProcessPipeline:
         self._tracked_slot = slot
         self._done[seq] = (image, t_s, extra, result)
 
-    def _discard(self, timeout_s: float) -> None:
+    def _discard(self, timeout_s: float) -> bool:
         """Read what is left in the results pipe (on close): results nobody waits for, and the
-        children's CPU times (the front end's last message)."""
+        children's CPU times (the front end's last message). False once the pipe is closed."""
         try:
             while self._results.poll(timeout_s):
                 msg = self._results.recv()
                 if msg[0] == "stop":
                     self.children_cpu_s = dict(msg[1])
         except (EOFError, OSError):
-            time.sleep(timeout_s)
+            return False
+        return True
 
     def drain(self) -> None:
         """Take every result already back (frees their slots), without waiting."""
@@ -315,9 +324,19 @@ class ProcessPipeline:
             return
         self._closed = True
         deadline = time.monotonic() + STOP_S
-        while time.monotonic() < deadline and any(p.exitcode is None for _, p in self._children):
-            self._discard(0.05)                          # a child blocked on a full pipe can finish
-            for _, proc in self._children:
+        results_open = True
+        while True:
+            alive = [proc for _, proc in self._children if proc.exitcode is None]
+            left_s = deadline - time.monotonic()
+            if not alive or left_s <= 0:
+                break
+            # Wake when a child ends or sends (one blocked on a full pipe can then finish),
+            # not after a fixed nap: a run's wall time includes this.
+            ready = mp_connection.wait([p.sentinel for p in alive] + ([self._results] if results_open else []),
+                                       min(left_s, POLL_S))
+            if self._results in ready:
+                results_open = self._discard(0.0)
+            for proc in alive:
                 proc.join(0)
         self._discard(0.0)
         for _, proc in self._children:
