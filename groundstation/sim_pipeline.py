@@ -73,7 +73,10 @@ import mmap
 import multiprocessing as mp
 import multiprocessing.connection as mp_connection
 import os
+import pickle
+import select
 import signal
+import struct
 import time
 import traceback
 from collections import deque
@@ -133,6 +136,73 @@ class FrameRing:
         try:
             self._mem.close()
         except BufferError:         # a view still exported: the mapping goes with the process
+            pass
+
+
+class Channel:
+    """One direction of a pipe between the pipeline's processes: whole pickled messages,
+    length-prefixed, over os.read / os.write, and a poll that is one system call. (A
+    multiprocessing Connection builds a selector for every poll, ~6 us, and a pickler with a
+    fresh dispatch table for every send; with three messages a frame, each end woken with cold
+    caches, that was ~0.4 ms of CPU a frame over the three processes.) Made before the fork:
+    each process uses its own end; `pipe()` makes a pair."""
+
+    __slots__ = ("_fd", "_writer", "_poller")
+    _HEADER = struct.Struct("<Q")
+
+    def __init__(self, fd: int, writer: bool):
+        self._fd, self._writer = fd, writer
+        self._poller = None
+        if not writer:
+            self._poller = select.poll()
+            self._poller.register(fd, select.POLLIN)
+
+    @staticmethod
+    def pipe() -> tuple["Channel", "Channel"]:
+        """(reading end, writing end) of a new pipe."""
+        r, w = os.pipe()
+        return Channel(r, False), Channel(w, True)
+
+    def fileno(self) -> int:
+        return self._fd
+
+    def send(self, obj) -> None:
+        data = pickle.dumps(obj, pickle.HIGHEST_PROTOCOL)
+        view = memoryview(self._HEADER.pack(len(data)) + data)
+        while view:                     # a blocking write may still be partial (a signal)
+            view = view[os.write(self._fd, view):]
+
+    def poll(self, timeout_s: float = 0.0) -> bool:
+        """Whether a message (or the end of the pipe: `recv` then raises EOFError) is there."""
+        return bool(self._poller.poll(max(0, int(math.ceil(timeout_s * 1e3)))))
+
+    def recv(self):
+        (n,) = self._HEADER.unpack(self._read(self._HEADER.size))
+        return pickle.loads(self._read(n))
+
+    def _read(self, n: int) -> bytes:
+        data = os.read(self._fd, n)
+        if len(data) == n:
+            return data
+        parts = [data]
+        got = len(data)
+        while got < n:
+            if not data:
+                raise EOFError("simulation pipeline: the pipe was closed")
+            data = os.read(self._fd, n - got)
+            parts.append(data)
+            got += len(data)
+        return b"".join(parts)
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            fd, self._fd = self._fd, -1
+            os.close(fd)
+
+    def __del__(self):
+        try:
+            self.close()
+        except OSError:
             pass
 
 
@@ -233,9 +303,8 @@ class ProcessPipeline:
         self.render_hook = DetectHook(tracker) if detect_in_render else None
         self.ring = FrameRing(n_slots, slot_bytes)
         self.wait_s = wait_s
-        ctx = mp.get_context("fork")
-        self.frontend_in, self.render_out = ctx.Pipe(duplex=False)     # render child -> front end
-        self._results, fe_out = ctx.Pipe(duplex=False)                 # front end -> parent
+        self.frontend_in, self.render_out = Channel.pipe()     # render child -> front end
+        self._results, fe_out = Channel.pipe()                 # front end -> parent
         self._children: list[tuple[str, mp.process.BaseProcess]] = []
         self._done: dict[int, tuple] = {}
         self._tracked_slot: int | None = None           # the front end's previous frame: its tracker reads it

@@ -21,10 +21,11 @@ import os
 import time
 
 from groundstation.interfaces import Frame
-from groundstation.sim_pipeline import POLL_S, STOP_S, PipelineError, error_message, start_child, wait_for
+from groundstation.sim_pipeline import POLL_S, STOP_S, Channel, PipelineError, error_message, start_child, wait_for
 
 
-def _render_main(camera, ring, conn, out, hook, parent_pid: int) -> None:
+def _render_main(camera, ring, conns, out, hook, parent_pid: int) -> None:
+    conn, state_out = conns
     while True:
         if not wait_for(conn, parent_pid):
             return
@@ -34,7 +35,7 @@ def _render_main(camera, ring, conn, out, hook, parent_pid: int) -> None:
             out.send(("stop", time.process_time()))
             return
         if msg[0] == "stop":
-            conn.send(camera.render_state())
+            state_out.send(camera.render_state())
             out.send(("stop", time.process_time()))
             return
         _, c, slot, R, p, start = msg
@@ -67,14 +68,14 @@ class RenderProcess:
     """Parent side of the render child (module docstring)."""
 
     def __init__(self, camera, pipeline):
-        import multiprocessing as mp
-
         self.pipeline = pipeline
-        self._conn, child_conn = mp.get_context("fork").Pipe(duplex=True)
+        child_in, self._conn = Channel.pipe()                 # captures, stop: parent -> child
+        self._state, child_out = Channel.pipe()               # the render state: child -> parent
         self.proc = start_child("sim-render", _render_main,
-                                (camera, pipeline.ring, child_conn, pipeline.render_out,
+                                (camera, pipeline.ring, (child_in, child_out), pipeline.render_out,
                                  getattr(pipeline, "render_hook", None), os.getpid()))
-        child_conn.close()
+        child_in.close()                                      # the child's ends
+        child_out.close()
         pipeline.add_child("render", self.proc)
         self._stopped = False
 
@@ -97,14 +98,15 @@ class RenderProcess:
         try:
             self._conn.send(("stop",))
             deadline = time.monotonic() + STOP_S
-            while not self._conn.poll(POLL_S):
+            while not self._state.poll(POLL_S):
                 if self.proc.exitcode is not None or time.monotonic() > deadline:
                     return None
-            return self._conn.recv()
+            return self._state.recv()
         except (OSError, EOFError):
             return None
         finally:
             self._conn.close()
+            self._state.close()
 
     def state_or_raise(self) -> dict:
         state = self.stop()
