@@ -19,7 +19,7 @@ from groundstation.interfaces import Pose
 from groundstation.cli import main
 from groundstation.cli._runs import run_in_worker
 from groundstation.config import ConfigError
-from groundstation.sim_pipeline import PipelineError, ProcessPipeline
+from groundstation.sim_pipeline import DEFAULT_SLOTS, PipelineError, ProcessPipeline
 from groundstation.simulate import PipelinedTracker
 from groundstation.timebuffer import PoseBuffer
 from groundstation.vision import FeatureTracker, FrontendParams
@@ -51,11 +51,11 @@ class StraightFlight:
         return cam.poll(self.t, self.hist.attitude_position_at)
 
 
-def polled(pipelined, seconds=1.6, seed=4, after_s=0.0):
+def polled(pipelined, seconds=1.6, seed=4, after_s=0.0, faults=FAULTS):
     """Frames of a camera polled like the batch runner (moving along +x), and those its
     on_frame hook saw. `pipelined`: False, True (a render thread) or "process" (a render child
     feeding a front-end child); `after_s`: polled on in line that long after the pipeline stops."""
-    cam = SimCamera(tex_world(), CAM, SimCameraParams(faults=FAULTS), seed=seed)
+    cam = SimCamera(tex_world(), CAM, SimCameraParams(faults=faults), seed=seed)
     seen, procs = [], None
     if pipelined == "process":
         procs = ProcessPipeline(FeatureTracker.from_config(load_config(), CAM), cam.frame_nbytes)
@@ -116,6 +116,20 @@ def test_camera_rendering_in_a_child_process_gives_the_same_frames_and_continues
     # stop: the child handed its noise and link state back
     assert all(np.array_equal(a.image, b.image) for a, b in zip(plain, piped))
     assert not mp.active_children()
+
+
+def test_a_frame_held_longer_than_the_frame_ring_is_repeated_bit_for_bit_by_the_render_child():
+    # the render child renders into the ring's slots and keeps the last picture there for a
+    # repeat: a freeze of 0.7 s (21 frames) outlasts every slot of the ring (12)
+    held = (("frozen", 0.3, 1.0, 1.0),)
+    plain, _ = polled(False, seconds=1.3, faults=held)
+    piped, _ = polled("process", seconds=1.3, faults=held)
+    assert [(f.seq, f.t_s) for f in plain] == [(f.seq, f.t_s) for f in piped]
+    assert all(np.array_equal(a.image, b.image) for a, b in zip(plain, piped))
+    frozen = [f for f in piped if 0.32 < f.t_s - 0.15 < 0.98]       # exposed inside the freeze
+    assert len(frozen) > DEFAULT_SLOTS
+    assert all(np.array_equal(f.image, frozen[0].image) for f in frozen)
+    assert not np.array_equal(piped[0].image, piped[-1].image)      # it moved before and after
 
 
 def short_mission(tmp_path, timeout_s=4.0):

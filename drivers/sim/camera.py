@@ -346,35 +346,41 @@ class SimCamera:
         self._noise_whole = None
         return np.frombuffer(self._noise_rng.bytes(n), np.uint8)
 
-    def _add_noise(self, img: np.ndarray) -> np.ndarray:
+    def _add_noise(self, img: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """img + noise, saturated to 0..255: per pixel a uniform byte through the Gaussian table.
         Done in int8 when the table fits (|noise| <= 127: sigma up to ~47): with s = img - 128
         (flipping the top bit), int8 saturation of s + noise is uint8 saturation of img + noise,
         shifted by 128, so it is one table look-up and one saturating add (plus two cheap bit
         flips), without int16 arithmetic. Otherwise (img + up) - down with the table split by
-        sign (uint8, each saturating): one of the two is 0 at every pixel."""
+        sign (uint8, each saturating): one of the two is 0 at every pixel. Into `out` (H x W
+        uint8) when given: the render child writes the frame straight into its slot."""
         if self.params.noise_sigma <= 0:
-            return img.copy()
+            if out is None:
+                return img.copy()
+            np.copyto(out, img)
+            return out
         h, w = img.shape
         u = self._uniform_bytes(h * w).reshape(h, w)
         if self._noise_s8 is not None:
             if self._noise_buf is None or self._noise_buf.shape != (h, w):
                 self._noise_buf = np.empty((h, w), np.int8)
-            s = np.bitwise_xor(img, np.uint8(128)).view(np.int8)
+            s = np.bitwise_xor(img, np.uint8(128), out=out).view(np.int8)
             cv2.add(s, cv2.LUT(u, self._noise_s8, dst=self._noise_buf), dst=s)
             out = s.view(np.uint8)
             return np.bitwise_xor(out, np.uint8(128), out=out)
-        out = cv2.add(img, cv2.LUT(u, self._noise_up))
+        out = cv2.add(img, cv2.LUT(u, self._noise_up), dst=out)
         return cv2.subtract(out, cv2.LUT(u, self._noise_down), dst=out)
 
     def render(self, R_world_from_body: np.ndarray, position_m: np.ndarray,
-               exposure_start: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+               exposure_start: tuple[np.ndarray, np.ndarray] | None = None,
+               out: np.ndarray | None = None) -> np.ndarray:
         """The image (H x W uint8) as the camera sees it now: floor, blur (when
-        `exposure_start`, the pose at the start of the exposure, is given), fresh noise."""
+        `exposure_start`, the pose at the start of the exposure, is given), fresh noise; into
+        `out` when given."""
         img = self.render_clean(R_world_from_body, position_m)
         if exposure_start is not None:
             img = self._motion_blur(img, R_world_from_body, position_m, exposure_start)
-        return self._add_noise(img)
+        return self._add_noise(img, out)
 
     # ---- faults and timing ---------------------------------------------------------------
     def add_fault(self, kind: str, t0_s: float, t1_s: float, strength: float = 1.0) -> None:
@@ -430,13 +436,21 @@ class SimCamera:
         return _Capture(seq, t_s, t_deliver, active, frozen)
 
     def _produce(self, c: _Capture, R_world_from_body: np.ndarray, position_m: np.ndarray,
-                 exposure_start: tuple[np.ndarray, np.ndarray] | None) -> Frame:
+                 exposure_start: tuple[np.ndarray, np.ndarray] | None, out: np.ndarray | None = None) -> Frame:
         """The picture of a planned capture (render, noise, link): on the render thread when
-        pipelined, in capture order either way (the noise and link draws follow it)."""
+        pipelined, in capture order either way (the noise and link draws follow it). `out`
+        (`frame_shape` uint8, optional): where the picture goes (the render child's slot: the
+        frame is then a view of it, and so is the picture kept for a repeat, which the slot
+        outlives: it is freed only after the next frame is tracked)."""
         if c.frozen:
             img, truth = self._last_image.copy(), Truth(("frozen",), True)
         else:
-            img, truth = self._link.transmit(self.render(R_world_from_body, position_m, exposure_start), c.active)
+            grey_out = out if out is not None and out.ndim == 2 else None      # the link reads it whole first
+            img, truth = self._link.transmit(self.render(R_world_from_body, position_m, exposure_start, grey_out),
+                                             c.active)
+        if out is not None and img is not out:
+            np.copyto(out, img)
+            img = out
         self._last_image, self.last_truth = img, truth
         frame = Frame(image=img, t_s=c.t_s if self.params.stamp == "capture" else c.t_deliver_s, seq=c.seq)
         if self._on_frame is not None:
@@ -465,6 +479,12 @@ class SimCamera:
         if self._proc is not None:
             return self._proc.submit(c, R, p, start)
         return self._pool.submit(self._produce, c, R, p, start)
+
+    @property
+    def frame_shape(self) -> tuple[int, ...]:
+        """Shape of one delivered frame: (H, W) grey, or (H, W, 3) BGR with `color`."""
+        w, h = self._size
+        return (h, w, 3) if self.params.color else (h, w)
 
     @property
     def frame_nbytes(self) -> int:

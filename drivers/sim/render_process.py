@@ -40,8 +40,7 @@ def _render_main(camera, ring, conns, out, hook, parent_pid: int) -> None:
             return
         _, c, slot, R, p, start = msg
         try:
-            frame = camera._produce(c, R, p, start)
-            ring.array(slot, frame.image.shape)[...] = frame.image
+            frame = camera._produce(c, R, p, start, ring.array(slot, camera.frame_shape))
             extra = hook(frame.image) if hook is not None else None
         except Exception as exc:                         # noqa: BLE001 - reported down the chain
             out.send(("error", c.seq, f"render: {error_message(exc)}"))
