@@ -110,7 +110,8 @@ class FrameRing:
 
     def __init__(self, n_slots: int, slot_bytes: int):
         self.n_slots, self.slot_bytes = int(n_slots), int(slot_bytes)
-        self._mem = mmap.mmap(-1, self.n_slots * self.slot_bytes)      # MAP_SHARED | MAP_ANONYMOUS
+        self._mem = mmap.mmap(-1, self.n_slots * self.slot_bytes + 1)  # MAP_SHARED | MAP_ANONYMOUS
+        self._flag = np.frombuffer(self._mem, np.uint8, 1, self.n_slots * self.slot_bytes)
         self._free = deque(range(self.n_slots))
         self._views: dict[tuple, np.ndarray] = {}      # (slot, shape) -> its view: made once
 
@@ -125,6 +126,15 @@ class FrameRing:
                 self._mem, np.uint8, n, slot * self.slot_bytes).reshape(shape)
         return view
 
+    @property
+    def dropping(self) -> bool:
+        """Set by the parent when the frames still in flight are of no use (an abort): the
+        children then skip them on their way to the stop message."""
+        return bool(self._flag[0])
+
+    def drop_in_flight(self) -> None:
+        self._flag[0] = 1
+
     def acquire(self) -> int | None:
         return self._free.popleft() if self._free else None
 
@@ -133,6 +143,7 @@ class FrameRing:
 
     def close(self) -> None:
         self._views.clear()
+        self._flag = None
         try:
             self._mem.close()
         except BufferError:         # a view still exported: the mapping goes with the process
@@ -281,6 +292,8 @@ def _frontend_main(tracker, ring: FrameRing, conn_in, conn_out, parent_pid: int)
             conn_out.send(msg)                           # a render "error": pass it on
             return
         _, seq, slot, shape, t_s, extra, corners = msg
+        if ring.dropping:
+            continue
         try:
             image = ring.array(slot, shape)              # kept by the tracker: the slot is freed after the next frame
             if corners is None:

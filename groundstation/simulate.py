@@ -310,7 +310,6 @@ def run_simulation(loop: ClosedLoop, vehicle: SimVehicleLike, camera: SimCameraL
         sys.setswitchinterval(min(switch, PIPELINE_SWITCH_INTERVAL_S))
         loop.tracker, used = piped, "thread"
         camera.start_pipeline(piped.submit)
-    failed = True
     try:
         while True:
             st = vehicle.state
@@ -348,11 +347,12 @@ def run_simulation(loop: ClosedLoop, vehicle: SimVehicleLike, camera: SimCameraL
             xy = np.asarray(vehicle.state.position_m[:2], float)
             path_len += float(np.hypot(*(xy - prev_xy)))
             prev_xy = xy
-        failed = False
     finally:
         if procs is not None:
             try:
-                camera.stop_pipeline(abort=failed)
+                # The run is over: the captures still in flight (never delivered) are dropped,
+                # not rendered and tracked; the camera, like the tracker, is not continued.
+                camera.stop_pipeline(abort=True)
             finally:
                 procs.close()
                 loop.tracker = tracker      # it saw no frame here: the state stayed in the child

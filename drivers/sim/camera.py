@@ -531,8 +531,9 @@ class SimCamera:
 
     def stop_pipeline(self, abort: bool = False) -> None:
         """Back to rendering on the caller's thread; frames already planned are finished first
-        (the render child's state taken back). `abort` (a failed run, with a render child): the
-        frames in flight are dropped and the camera is not to be used again."""
+        (the render child's state taken back). `abort` (with a render child: a failed run, or
+        one over, whose camera is done with): the frames in flight are dropped, skipped by the
+        children, and the camera is not to be used again."""
         pool, self._pool = self._pool, None
         if pool is not None:
             pool.shutdown(wait=True)
@@ -540,7 +541,7 @@ class SimCamera:
         proc, self._proc = self._proc, None
         if proc is not None:
             if abort:
-                proc.stop()
+                proc.stop(drop=True)
                 self._queue.clear()
             else:
                 self._queue = deque((t, item if isinstance(item, Frame) else item.result()) for t, item in self._queue)

@@ -39,6 +39,8 @@ def _render_main(camera, ring, conns, out, hook, parent_pid: int) -> None:
             out.send(("stop", time.process_time()))
             return
         _, c, slot, R, p, start = msg
+        if ring.dropping:
+            continue
         try:
             frame = camera._produce(c, R, p, start, ring.array(slot, camera.frame_shape))
             extra = hook(frame.image) if hook is not None else None
@@ -88,12 +90,15 @@ class RenderProcess:
                 self.pipeline.broken("render")
         return Pending(self.pipeline, capture.seq)
 
-    def stop(self) -> dict | None:
+    def stop(self, drop: bool = False) -> dict | None:
         """Ask the child to stop; its render state, or None when it is gone or does not answer
-        within STOP_S (the pipeline's `close` then ends it)."""
+        within STOP_S (the pipeline's `close` then ends it). `drop`: the captures still in
+        flight are skipped, not rendered (the state is then not the camera's to continue)."""
         if self._stopped:
             return None
         self._stopped = True
+        if drop:
+            self.pipeline.ring.drop_in_flight()
         try:
             self._conn.send(("stop",))
             deadline = time.monotonic() + STOP_S
