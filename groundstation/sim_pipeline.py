@@ -59,8 +59,11 @@ Lifetime: children are forked (`fork`: the world, up to ~500 MB, is shared copy-
 pickled), daemonic, ignore SIGINT (Ctrl-C is the parent's: it stops them), die with the parent
 (PR_SET_PDEATHSIG, and they check), and every wait of the parent is bounded: a child that dies
 or stops answering gives one `PipelineError` naming it, never a hang. `close()` stops them (stop
-message, join with a timeout, then terminate, then kill) on every path. They run one OpenCV
-thread each (set before the fork: OpenCV's pool cannot be reconfigured in a forked child).
+message, join with a timeout, then terminate, then kill) on every path, waking as soon as a child
+ends or sends. At the end of a run the frames still in flight are dropped (a flag in the ring:
+the children skip them on their way to the stop message). They run one OpenCV thread each (set
+before the fork: OpenCV's pool cannot be reconfigured in a forked child). Messages go through
+`Channel`s (pipes), not multiprocessing Connections: see that class.
 
 Not available (`process_unavailable`): without `fork` (not Linux), in a daemonic process (a
 multiprocessing or Dask worker cannot have children); the caller falls back to threads.
