@@ -44,6 +44,8 @@ class FrameClock:
         self.latency_s = float(latency_s)
         self.min_fit = int(min_fit)
         self._pts: deque[tuple[int, float]] = deque(maxlen=int(window))
+        self._grabs: deque[float] = deque(maxlen=int(window))  # the grab stamps of _pts, for the fit
+        self._consecutive: dict[int, tuple[np.ndarray, float, float]] = {}   # n -> the seq terms of the fit
         self._fit: tuple[float, float, int] | None = None      # (a at seq0, b [s/frame], seq0)
         self._off_line = 0                                     # same-side outliers in a row
         self._off_sign = 0.0
@@ -59,18 +61,33 @@ class FrameClock:
             self._fit = None
             return
         n = len(self._pts)
-        s = np.fromiter((p[0] for p in self._pts), np.float64, n)
-        g = np.fromiter((p[1] for p in self._pts), np.float64, n)
-        s0 = int(s[-1])                                # centred on the newest: well conditioned
-        ds = s - s0
-        ds_c, g_c = ds - ds.mean(), g - g.mean()       # the least-squares line, two-pass (what
-        sxx = float(ds_c @ ds_c)                       # np.polyfit gives, without its SVD)
+        s0 = self._pts[-1][0]                          # centred on the newest: well conditioned
+        if s0 - self._pts[0][0] == n - 1:
+            # consecutive numbers (no frame dropped in the window, the usual case): the seq side
+            # of the fit is the same every frame, computed once per window length
+            seq_terms = self._consecutive.get(n)
+            if seq_terms is None:
+                seq_terms = self._consecutive[n] = self._seq_terms(np.arange(1 - n, 1, dtype=np.float64))
+        else:
+            s = np.fromiter((p[0] for p in self._pts), np.float64, n)
+            seq_terms = self._seq_terms(s - s0)
+        ds_c, sxx, ds_mean = seq_terms
         if sxx <= 0.0:
             self._fit = None
             return
-        b = float(ds_c @ g_c) / sxx
-        a = float(g.mean()) - b * float(ds.mean())
+        g = np.fromiter(self._grabs, np.float64, n)
+        g_mean = g.mean()
+        b = float(ds_c @ (g - g_mean)) / sxx
+        a = float(g_mean) - b * ds_mean
         self._fit = (a, b, s0) if b > 0 else None
+
+    @staticmethod
+    def _seq_terms(ds: np.ndarray) -> tuple[np.ndarray, float, float]:
+        """The least-squares line's terms of the seq offsets `ds`, two-pass (what np.polyfit
+        gives, without its SVD): (centred offsets, their sum of squares, their mean)."""
+        ds_mean = ds.mean()
+        ds_c = ds - ds_mean
+        return ds_c, float(ds_c @ ds_c), float(ds_mean)
 
     def exposure(self, grab_s: float, seq: int) -> float:
         """The exposure time [s] of the frame grabbed at `grab_s` with number `seq`."""
@@ -87,11 +104,13 @@ class FrameClock:
             self.restart()
         self._off_line = 0
         self._pts.append((seq, grab_s))
+        self._grabs.append(grab_s)
         self._refit()
         line = self._line(seq)
         return (grab_s if line is None else line) - self.latency_s
 
     def restart(self) -> None:
         self._pts.clear()
+        self._grabs.clear()
         self._fit = None
         self._off_line, self._off_sign = 0, 0.0
