@@ -70,6 +70,21 @@ POSE_HORIZON_S = 15.0    # poses kept: > the ~150 ms image latency, and the long
 #                          supervisor.hold_timeout_s, 10 s): ~1500 samples at 100 Hz
 
 
+class _Attitudes:
+    """The (t_s, R_world_from_body) of `poses`, as `PlanarOdometry.update` takes them, each
+    matrix made only when iterated: the odometry reads them only to dead-reckon (lost)."""
+    __slots__ = ("_poses",)
+
+    def __init__(self, poses: Sequence[Pose]):
+        self._poses = poses
+
+    def __len__(self) -> int:
+        return len(self._poses)
+
+    def __iter__(self):
+        return ((p.t_s, p.R_world_from_body) for p in self._poses)
+
+
 def _as_list(x: Pose | Sequence[Pose] | None) -> list[Pose]:
     if x is None:
         return []
@@ -190,7 +205,7 @@ class ClosedLoop:
         R, h = self._attitude_at(t_exp)
         attitudes = None
         if t_prev is not None:
-            attitudes = [(p.t_s, p.R_world_from_body) for p in buf.between(t_prev, t_exp)]
+            attitudes = _Attitudes(buf.between(t_prev, t_exp))
         return odo.update(t_exp, fe.inliers_px, fe.prev_inliers_px, R, h, attitudes), R, h
 
     def _maybe_init_odometry(self, t_s: float) -> None:
@@ -206,8 +221,8 @@ class ClosedLoop:
         odometry's) with the attitude and height the odometry used. Returns the time [ms]."""
         w0 = time.perf_counter()
         if self.state_source == "mocap":
-            m = self._mocap.at(t_exp_s) or self._mocap.latest
-            xy = None if m is None else np.asarray(m.position_m[:2], float)
+            xy = self._mocap.position_at(t_exp_s)             # (the attitude is not needed)
+            xy = None if xy is None else xy[:2]
         else:
             xy = odo.position_xy_m if odo is not None and self.odometry.initialised else None
         if xy is None or not np.all(np.isfinite(xy)):

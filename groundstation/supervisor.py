@@ -96,6 +96,11 @@ class SupervisorDecision:
 @dataclass
 class _Window:
     samples: deque = field(default_factory=deque)   # (t_s, x, y, opposed)
+    opposed: int = 0                                # how many of the samples are opposed
+
+    def clear(self) -> None:
+        self.samples.clear()
+        self.opposed = 0
 
 
 class Supervisor:
@@ -156,18 +161,23 @@ class Supervisor:
     def _stall_check(self, inp: SupervisorInputs) -> bool:
         """True once per stall episode: OPPOSED often and barely moving over stall_time_s."""
         p = self.params
-        w = self._win.samples
+        win = self._win
+        w = win.samples
         if inp.position_xy_m is None or inp.nav_status is None:
             return False
-        w.append((inp.t_s, float(inp.position_xy_m[0]), float(inp.position_xy_m[1]), inp.nav_status == OPPOSED))
+        opp = inp.nav_status == OPPOSED
+        w.append((inp.t_s, float(inp.position_xy_m[0]), float(inp.position_xy_m[1]), opp))
+        win.opposed += opp
         while w and w[0][0] < inp.t_s - p.stall_time_s:
-            w.popleft()
+            win.opposed -= w.popleft()[3]
         if not w or inp.t_s - w[0][0] < 0.95 * p.stall_time_s:
             return False
         n = len(w)
+        opposed = win.opposed / n
+        if opposed < p.stall_opposed_frac and not self._stalled:
+            return False        # not a stall, whatever the spread (the window's scan is skipped)
         x, y = np.fromiter((s[1] for s in w), float, n), np.fromiter((s[2] for s in w), float, n)
         spread = float(np.max(np.hypot(x - x[0], y - y[0])))
-        opposed = sum(s[3] for s in w) / n
         now = spread < p.stall_radius_m and opposed >= p.stall_opposed_frac
         new = now and not self._stalled
         if not now and spread >= p.stall_radius_m:
@@ -251,7 +261,7 @@ class Supervisor:
             elif p.stall_action == "land":
                 self._land(t, inp.altitude_m, "stalled")
         elif self.state != FLYING:
-            self._win.samples.clear()
+            self._win.clear()
 
         z_target = self.altitude_m
         if self.state == LANDING:

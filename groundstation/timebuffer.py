@@ -81,8 +81,27 @@ class PoseBuffer:
             return self._p[i - 1]
         a = (t_s - t0) / (t1 - t0)
         p0, p1 = self._p[i - 1], self._p[i]
-        position = (1.0 - a) * np.asarray(p0.position_m, np.float64) + a * np.asarray(p1.position_m, np.float64)
-        return Pose(float(t_s), position, slerp(p0.quat_xyzw, p1.quat_xyzw, a))
+        return Pose(float(t_s), self._lerp(p0, p1, a), slerp(p0.quat_xyzw, p1.quat_xyzw, a))
+
+    @staticmethod
+    def _lerp(p0: Pose, p1: Pose, a: float) -> np.ndarray:
+        # element by element as numpy's (1 - a) * p0 + a * p1 would, on Python floats: a
+        # tenth of the cost on 3-vectors
+        b = 1.0 - a
+        x0, y0, z0 = np.asarray(p0.position_m, np.float64).tolist()
+        x1, y1, z1 = np.asarray(p1.position_m, np.float64).tolist()
+        return np.array([b * x0 + a * x1, b * y0 + a * y1, b * z0 + a * z1])
+
+    def position_at(self, t_s: float) -> np.ndarray | None:
+        """`at(t_s).position_m` (float64), without the attitude's interpolation; None when empty."""
+        if not self._t:
+            return None
+        i = bisect.bisect_right(self._t, t_s)
+        if i == 0 or i == len(self._t) or t_s == self._t[i - 1]:
+            k = 0 if i == 0 else (-1 if i == len(self._t) else i - 1)
+            return np.asarray(self._p[k].position_m, np.float64)
+        t0, t1 = self._t[i - 1], self._t[i]
+        return self._lerp(self._p[i - 1], self._p[i], (t_s - t0) / (t1 - t0))
 
     def attitude_position_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """`at(t_s)` as (R_world_from_body (3, 3), position_m (3,)): the `state_at` callable a
