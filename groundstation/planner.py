@@ -183,6 +183,8 @@ class Planner:
         self._progress: deque = deque()           # (t_s, x, y, asked speed) over stuck_time_s
         self._memo_field = None
         self._memo: dict = {}
+        self._seg_memo: tuple[np.ndarray, np.ndarray] | None = None   # (route points, lengths between them)
+        self._sight_memo: dict[int, np.ndarray] = {}                  # candidates -> the SIGHT_POINTS picked
         self._stuck_now = False
         self._plain_stucks = 0                     # ways round tried at plain floor this leg
         self.searches = 0
@@ -271,34 +273,52 @@ class Planner:
     def _line_cost(self, xy: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """Cost of the straight segments xy -> each target (K,), sampled at res / 2."""
         m = self.map
-        step = m.resolution_m / 2.0
-        d = np.hypot(*(targets - xy).T)
-        n = np.maximum(1, np.ceil(d / step).astype(int))
+        res = m.resolution_m
+        ny, nx = m.shape
+        dx, dy = targets[:, 0] - xy[0], targets[:, 1] - xy[1]
+        d = np.hypot(dx, dy)
+        n = np.maximum(1, np.ceil(d / (res / 2.0)).astype(int))
         nmax = int(n.max())
         t = (np.arange(nmax) + 0.5)[None, :] / n[:, None]                 # (K, nmax) in (0, 1)
-        valid = t < 1.0
-        pts = xy + t[..., None] * (targets - xy)[:, None, :]
-        ij = np.floor((pts - m.origin_xy_m) / m.resolution_m).astype(int)
-        ij[..., 0] = np.clip(ij[..., 0], 0, m.shape[1] - 1)
-        ij[..., 1] = np.clip(ij[..., 1], 0, m.shape[0] - 1)
-        c = self._cost[ij[..., 1], ij[..., 0]]
-        return np.sum(np.where(valid, c, 0.0), axis=1) * (d / n)
+        # the sample points' cells, x and y apart (the same values as on (K, nmax, 2) points)
+        j = np.floor((xy[0] + t * dx[:, None] - m.origin_xy_m[0]) / res).astype(int)
+        i = np.floor((xy[1] + t * dy[:, None] - m.origin_xy_m[1]) / res).astype(int)
+        np.clip(j, 0, nx - 1, out=j)
+        np.clip(i, 0, ny - 1, out=i)
+        i *= nx
+        i += j
+        c = self._cost.reshape(-1).take(i)
+        c[t >= 1.0] = 0.0
+        return np.sum(c, axis=1) * (d / n)
+
+    def _segments(self, xy: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        """`np.hypot(*np.diff(np.vstack([xy, pts]), axis=0).T)`: the length into each route point
+        from the one before (the first from xy); those between route points are kept per route."""
+        memo = self._seg_memo
+        if memo is None or memo[0] is not pts:
+            memo = self._seg_memo = (pts, np.hypot(*np.diff(pts, axis=0).T))
+        return np.concatenate(((np.hypot(pts[0, 0] - xy[0], pts[0, 1] - xy[1]),), memo[1]))
 
     def _aim(self, xy: np.ndarray, cells: np.ndarray, pts: np.ndarray) -> np.ndarray:
         """The point v_g aims at: toward the farthest route point within SIGHT_M whose straight
         line costs no more than the route to it (string pulling), at most lookahead_m away."""
         p = self.params
-        arc = np.cumsum(np.hypot(*np.diff(np.vstack([xy, pts]), axis=0).T))
-        cand = np.flatnonzero((arc <= SIGHT_M) & (np.arange(len(pts)) > 0))
-        if not len(cand):
+        arc = np.cumsum(self._segments(xy, pts))
+        # route points 1.. within sight (arc does not decrease: they are the first ones)
+        m = int(np.count_nonzero(arc <= SIGHT_M))
+        if m <= 1:
             return pts[min(1, len(pts) - 1)]
-        if len(cand) > SIGHT_POINTS:
-            cand = cand[np.linspace(0, len(cand) - 1, SIGHT_POINTS).round().astype(int)]
+        cand = self._sight_memo.get(m)
+        if cand is None:
+            cand = np.arange(1, m)
+            if len(cand) > SIGHT_POINTS:
+                cand = cand[np.linspace(0, len(cand) - 1, SIGHT_POINTS).round().astype(int)]
+            self._sight_memo[m] = cand
         route_cost = self._dist[cells[0]] - self._dist[cells[cand]]
         start_cost = self._cost.reshape(-1)[cells[0]] * self.map.resolution_m
-        ok = self._line_cost(xy, pts[cand]) <= route_cost * 1.1 + start_cost
-        target = pts[cand[np.flatnonzero(ok)[-1]]] if ok.any() else pts[cand[0]]
-        d = float(np.hypot(*(target - xy)))
+        ok = np.flatnonzero(self._line_cost(xy, pts[cand]) <= route_cost * 1.1 + start_cost)
+        target = pts[cand[ok[-1]]] if len(ok) else pts[cand[0]]
+        d = float(np.hypot(target[0] - xy[0], target[1] - xy[1]))
         return target if d <= p.lookahead_m else xy + (target - xy) * (p.lookahead_m / d)
 
     def _blind_run(self, cells: np.ndarray, pts: np.ndarray, xy: np.ndarray,
@@ -307,14 +327,14 @@ class Planner:
         begins within `within_m` (default blind_lookahead_m) ahead, up to the next textured
         unmarked cell; (0, 0) if none."""
         within = self.params.blind_lookahead_m if within_m is None else within_m
-        cls = self.map.classes.reshape(-1)[cells]
         bad = self._bad(cells)
-        seg = np.hypot(*np.diff(np.vstack([xy, pts]), axis=0).T)        # into each route point
+        seg = self._segments(xy, pts)                                    # into each route point
         s = np.cumsum(seg)
         first = np.flatnonzero(bad & (s - seg <= within))
         if not len(first):
             return 0.0, 0.0
         k0 = int(first[0])
+        cls = self.map.classes.reshape(-1)[cells]
         rest = np.flatnonzero((cls[k0:] == TEXTURED) & ~bad[k0:])
         k1 = k0 + int(rest[0]) if len(rest) else len(cells)
         own = np.append(seg[1:], self.map.resolution_m)                  # each point's share onward
