@@ -230,7 +230,7 @@ def run_simulation(loop: ClosedLoop, vehicle: SimVehicleLike, camera: SimCameraL
     pending_mocap: list[Pose] = []
     pending_veh: list[Pose] = []
     path_len = 0.0
-    prev_xy = np.asarray(vehicle.state.position_m[:2], float).copy()
+    prev_x, prev_y = np.asarray(vehicle.state.position_m[:2], float).tolist()
     rows: list[dict] = []
     path: list[np.ndarray] = []
     lost: list[bool] = []
@@ -345,9 +345,9 @@ def run_simulation(loop: ClosedLoop, vehicle: SimVehicleLike, camera: SimCameraL
                 break
             vehicle.step(dt)
             t += dt
-            xy = np.asarray(vehicle.state.position_m[:2], float)
-            path_len += float(np.hypot(*(xy - prev_xy)))
-            prev_xy = xy
+            x, y = np.asarray(vehicle.state.position_m[:2], float).tolist()   # floats: every physics step
+            path_len += float(np.hypot(x - prev_x, y - prev_y))
+            prev_x, prev_y = x, y
         failed = False
     finally:
         if procs is not None:

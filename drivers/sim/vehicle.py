@@ -239,7 +239,7 @@ class SimVehicle:
         vx, vy, vz = vx + ax * dt_s, vy + ay * dt_s, vz + az * dt_s
         px, py, pz = px + vx * dt_s, py + vy * dt_s, pz + vz * dt_s
         if airborne:                          # a gust carries it: the velocity loop acts relative to the air
-            gx, gy = (float(g) for g in self.gust_mps)
+            gx, gy = np.asarray(self.gust_mps, np.float64).tolist()
             px, py = px + gx * dt_s, py + gy * dt_s
         if pz <= 0.0:                         # the floor
             pz = 0.0
