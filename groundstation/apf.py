@@ -17,6 +17,8 @@ All functions are pure and vectorised; empty inputs and degenerate geometry give
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 _EPS = 1e-12
@@ -29,8 +31,9 @@ def _as_points(points_px) -> np.ndarray:
 def unit(v) -> np.ndarray:
     """v / |v|, or zeros for a zero (or non-finite) vector."""
     v = np.asarray(v, np.float64).reshape(2)
-    n = float(np.hypot(v[0], v[1]))
-    return v / n if n > _EPS and np.isfinite(n) else np.zeros(2)
+    x, y = v.tolist()
+    n = float(np.hypot(x, y))
+    return v / n if n > _EPS and math.isfinite(n) else np.zeros(2)
 
 
 def _q_from_cos_(cos_theta: np.ndarray, theta_cs_hat: float) -> np.ndarray:

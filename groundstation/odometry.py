@@ -109,11 +109,17 @@ def floor_points(points_px: np.ndarray, camera: CameraModel, R_world_from_body: 
 def project_floor(rel_xy_m: np.ndarray, camera: CameraModel, R_world_from_body: np.ndarray,
                   height_m: float) -> np.ndarray:
     """Floor points relative to the camera (N, 2) {W} -> undistorted pixels (N, 2)."""
+    return _project_floor(rel_xy_m, camera.R_cam_from_body @ np.asarray(R_world_from_body).T, camera.K, height_m)
+
+
+def _project_floor(rel_xy_m: np.ndarray, cam_from_world: np.ndarray, K: np.ndarray, height_m: float) -> np.ndarray:
+    """`project_floor` with R_cam_from_body @ R_world_from_body.T given (the odometry projects
+    through one attitude up to three times a frame)."""
     rel = np.asarray(rel_xy_m, np.float64).reshape(-1, 2)
     pts_w = np.column_stack([rel, np.full(len(rel), -height_m)]).T
-    pts_cam = camera.R_cam_from_body @ np.asarray(R_world_from_body).T @ pts_w
+    pts_cam = cam_from_world @ pts_w
     z = np.where(pts_cam[2] > 1e-6, pts_cam[2], np.nan)
-    uv = camera.K @ (pts_cam / z)
+    uv = K @ (pts_cam / z)
     return uv[:2].T
 
 
@@ -145,15 +151,20 @@ def estimate_translation(prev_px, cur_px, camera: CameraModel, R_prev: np.ndarra
         return np.zeros(2), np.zeros(n, bool), np.full(n, np.inf)
     d = P0 - P1                                       # c_k - c_{k-1} per inlier
     delta = _median(d[ok])
+    A = camera.R_cam_from_body @ np.asarray(R_cur).T
+
+    def residuals(delta):
+        res = _distance_px(_project_floor(P0 - delta, A, camera.K, h_cur_m), cur)
+        return np.where(ok & np.isfinite(res), res, np.inf)
+
     for _ in range(2):                                # refine on the agreeing inliers
-        res = _distance_px(project_floor(P0 - delta, camera, R_cur, h_cur_m), cur)
-        res = np.where(ok & np.isfinite(res), res, np.inf)
+        res, res_delta = residuals(delta), delta
         agree = res <= max_residual_px
         if not agree.any():
             break
         delta = d[agree].mean(axis=0)
-    res = _distance_px(project_floor(P0 - delta, camera, R_cur, h_cur_m), cur)
-    res = np.where(ok & np.isfinite(res), res, np.inf)
+    if delta.tobytes() != res_delta.tobytes():        # (the same delta, bit for bit: the same residuals)
+        res = residuals(delta)
     return delta, res <= max_residual_px, res
 
 
