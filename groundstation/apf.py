@@ -63,11 +63,14 @@ def charges(points_px, goal_dir_img, center_px, theta_cs_hat: float) -> np.ndarr
     A feature exactly at p_o, or a zero goal direction, gives q_i = 0.
     """
     p = _as_points(points_px)
-    g = unit(goal_dir_img)
     off = p - np.asarray(center_px, np.float64).reshape(2)
-    n = np.hypot(off[:, 0], off[:, 1])
-    if not g.any() or len(p) == 0:
-        return np.zeros(len(p))
+    return _charges(off, np.hypot(off[:, 0], off[:, 1]), unit(goal_dir_img), theta_cs_hat)
+
+
+def _charges(off: np.ndarray, n: np.ndarray, g: np.ndarray, theta_cs_hat: float) -> np.ndarray:
+    """`charges` from the offsets p_i - p_o (N, 2), their lengths (N,) and the unit v_g."""
+    if not g.any() or len(off) == 0:
+        return np.zeros(len(off))
     q = _q_from_cos_((off @ g) / np.maximum(n, _EPS), theta_cs_hat)
     return np.where(n > _EPS, q, 0.0)                # a feature exactly at the centre: q = 0
 
@@ -81,9 +84,13 @@ def force(points_px, q, p_c_px, r_px: float, s_px: float) -> np.ndarray:
     p = _as_points(points_px)
     if len(p) == 0:
         return np.zeros(2)
-    q = np.asarray(q, np.float64).reshape(-1)
     off = p - np.asarray(p_c_px, np.float64).reshape(2)
-    d = np.maximum(np.hypot(off[:, 0], off[:, 1]), _EPS)
+    return _force(off, np.hypot(off[:, 0], off[:, 1]), np.asarray(q, np.float64).reshape(-1), r_px, s_px)
+
+
+def _force(off: np.ndarray, n: np.ndarray, q: np.ndarray, r_px: float, s_px: float) -> np.ndarray:
+    """`force` from the offsets p_i - p_c (N, 2), their lengths (N,) and the charges (N,)."""
+    d = np.maximum(n, _EPS)
     w = _gain_(d - r_px, s_px) * q / d                 # |f_i| / d_i, so w_i * off_i = f_i
     return w @ off
 
@@ -92,8 +99,11 @@ def feature_force(points_px, goal_dir_img, center_px, theta_cs_hat: float, r_px:
                   s_px: float) -> tuple[np.ndarray, np.ndarray]:
     """(f (2,), q (N,)): the charges with centre p_o and the force at p_c = p_o (DESIGN.md
     steps 2-3), f unnormalised."""
-    q = charges(points_px, goal_dir_img, center_px, theta_cs_hat)
-    return force(points_px, q, center_px, r_px, s_px), q
+    p = _as_points(points_px)                      # p_c = p_o: one offset and length for both
+    off = p - np.asarray(center_px, np.float64).reshape(2)
+    n = np.hypot(off[:, 0], off[:, 1])
+    q = _charges(off, n, unit(goal_dir_img), theta_cs_hat)
+    return (_force(off, n, q, r_px, s_px) if len(p) else np.zeros(2)), q
 
 
 def feature_velocity(points_px, goal_dir_img, center_px, theta_cs_hat: float, r_px: float,

@@ -76,8 +76,9 @@ def matrix_from_quat(quat_xyzw) -> np.ndarray:
 # ---- quaternion algebra -------------------------------------------------------------------
 def quat_mul(a, b) -> np.ndarray:
     """Hamilton product a ⊗ b, both (x, y, z, w): rotate by b, then by a."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
+    # float64 arrays as Python floats: the same arithmetic, without numpy's per-scalar cost
+    ax, ay, az, aw = a.tolist() if isinstance(a, np.ndarray) and a.dtype == np.float64 else a
+    bx, by, bz, bw = b.tolist() if isinstance(b, np.ndarray) and b.dtype == np.float64 else b
     return np.array([aw * bx + ax * bw + ay * bz - az * by,
                      aw * by - ax * bz + ay * bw + az * bx,
                      aw * bz + ax * by - ay * bx + az * bw,
