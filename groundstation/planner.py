@@ -328,6 +328,8 @@ class Planner:
         unmarked cell; (0, 0) if none."""
         within = self.params.blind_lookahead_m if within_m is None else within_m
         bad = self._bad(cells)
+        if not bad.any():                       # all textured and unmarked (the usual case)
+            return 0.0, 0.0
         seg = self._segments(xy, pts)                                    # into each route point
         s = np.cumsum(seg)
         first = np.flatnonzero(bad & (s - seg <= within))

@@ -129,7 +129,13 @@ class TextureMap:
     # ---- geometry ------------------------------------------------------------------------
     def cell_of(self, xy_m) -> tuple[int, int] | None:
         """(i, j) of the cell holding `xy_m`, or None outside the map."""
-        j, i = np.floor((np.asarray(xy_m, float).reshape(2) - self.origin_xy_m) / self.resolution_m).astype(int)
+        x, y = np.asarray(xy_m, float).reshape(2).tolist()
+        ox, oy = self.origin_xy_m.tolist()
+        qx, qy = (x - ox) / self.resolution_m, (y - oy) / self.resolution_m
+        if abs(qx) < 2.0 ** 62 and abs(qy) < 2.0 ** 62:    # Python floats: the same floor, cheaper
+            j, i = math.floor(qx), math.floor(qy)
+        else:                                             # far off, or not finite: as numpy casts it
+            j, i = np.floor((np.asarray(xy_m, float).reshape(2) - self.origin_xy_m) / self.resolution_m).astype(int)
         if 0 <= i < self.shape[0] and 0 <= j < self.shape[1]:
             return int(i), int(j)
         return None
@@ -180,10 +186,10 @@ class TextureMap:
         # cells whose centres lie in the footprint: test only its bounding box, which is also
         # where classes can change (grown to any point that fell in the inset border)
         every = xy[valid]
-        lo = np.floor((every.min(axis=0) - origin) / res).astype(int).tolist()
-        hi = np.floor((every.max(axis=0) - origin) / res).astype(int).tolist()
-        j0, i0 = max(lo[0], 0), max(lo[1], 0)
-        j1, i1 = min(hi[0], nx - 1), min(hi[1], ny - 1)
+        (x_lo, y_lo), (x_hi, y_hi) = every.min(axis=0).tolist(), every.max(axis=0).tolist()
+        ox, oy = origin.tolist()                 # (Python floats: the same floor of the same quotient)
+        j0, i0 = max(math.floor((x_lo - ox) / res), 0), max(math.floor((y_lo - oy) / res), 0)
+        j1, i1 = min(math.floor((x_hi - ox) / res), nx - 1), min(math.floor((y_hi - oy) / res), ny - 1)
         if j1 < j0 or i1 < i0:
             return False
         box = (slice(i0, i1 + 1), slice(j0, j1 + 1))
