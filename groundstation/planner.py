@@ -144,12 +144,19 @@ class GridGraph:
         self.a, self.b = np.concatenate(a), np.concatenate(b)
         self.length = np.concatenate(length)
         self.s1, self.s2 = np.concatenate(s1), np.concatenate(s2)
+        # The CSR layout `csr_matrix((w, (a, b)))` gives depends only on (a, b): learnt once, with
+        # each edge's number as its value, so a search only permutes its weights into it
+        # (no COO -> CSR conversion per search; the same matrix, entry for entry)
+        g = csr_matrix((np.arange(1.0, len(self.a) + 1.0), (self.a, self.b)), shape=(self.n, self.n))
+        self._csr_order = g.data.astype(np.int64) - 1
+        self._csr_indices, self._csr_indptr = g.indices, g.indptr
 
     def cost_to_go(self, cell_cost: np.ndarray, goal: int) -> tuple[np.ndarray, np.ndarray]:
         """(cost-to-go (N,), predecessor toward the goal (N,)) by Dijkstra from `goal`."""
         c = cell_cost.ravel()
         w = self.length * 0.25 * (c[self.a] + c[self.b] + c[self.s1] + c[self.s2])
-        g = csr_matrix((w, (self.a, self.b)), shape=(self.n, self.n))
+        g = csr_matrix((w[self._csr_order], self._csr_indices.copy(), self._csr_indptr.copy()),
+                       shape=(self.n, self.n))
         dist, pred = dijkstra(g, directed=False, indices=goal, return_predecessors=True)
         return dist, pred
 
@@ -183,6 +190,7 @@ class Planner:
         self._progress: deque = deque()           # (t_s, x, y, asked speed) over stuck_time_s
         self._memo_field = None
         self._memo: dict = {}
+        self._tie_break: tuple[tuple, np.ndarray] | None = None        # (leg key, cost factor)
         self._seg_memo: tuple[np.ndarray, np.ndarray] | None = None   # (route points, lengths between them)
         self._sight_memo: dict[int, np.ndarray] = {}                  # candidates -> the SIGHT_POINTS picked
         self._stuck_now = False
@@ -236,16 +244,25 @@ class Planner:
         if marks:
             cost = cost + self.marked * p.cost_marked
         if self._leg_start is not None and self._goal_cell is not None and p.tie_break_frac > 0:
+            cost = cost * self._tie_break_factor()
+        if len(self._route_cells) and p.switch_margin_frac > 0:
+            flat = cost.reshape(-1)
+            flat[self._route_cells] *= 1.0 - p.switch_margin_frac
+        return cost
+
+    def _tie_break_factor(self) -> np.ndarray:
+        """(ny, nx): 1 + tie_break_frac right of the leg's start -> waypoint line, else 1; kept
+        for the leg (it changes only with the leg's start or goal cell)."""
+        key = (self._leg_start.tobytes(), self._goal_cell)
+        if self._tie_break is None or self._tie_break[0] != key:
+            m = self.map
             g = m.cell_center(*np.unravel_index(self._goal_cell, m.shape))
             d = g - self._leg_start
             ii, jj = np.indices(m.shape)
             cc = m.cell_center(ii, jj) - self._leg_start
             right = d[0] * cc[..., 1] - d[1] * cc[..., 0] < 0
-            cost = cost * np.where(right, 1.0 + p.tie_break_frac, 1.0)
-        if len(self._route_cells) and p.switch_margin_frac > 0:
-            flat = cost.reshape(-1)
-            flat[self._route_cells] *= 1.0 - p.switch_margin_frac
-        return cost
+            self._tie_break = (key, np.where(right, 1.0 + self.params.tie_break_frac, 1.0))
+        return self._tie_break[1]
 
     def _search(self) -> float:
         """A new cost-to-go field; returns its time [ms]."""
