@@ -30,10 +30,14 @@ def _as_points(points_px) -> np.ndarray:
 
 def unit(v) -> np.ndarray:
     """v / |v|, or zeros for a zero (or non-finite) vector."""
-    v = np.asarray(v, np.float64).reshape(2)
-    x, y = v.tolist()
+    return np.array(_unit_xy(v))
+
+
+def _unit_xy(v) -> tuple[float, float]:
+    """`unit(v)` as two Python floats (the same divisions, without numpy's per-call cost)."""
+    x, y = np.asarray(v, np.float64).reshape(2).tolist()
     n = float(np.hypot(x, y))
-    return v / n if n > _EPS and math.isfinite(n) else np.zeros(2)
+    return (x / n, y / n) if n > _EPS and math.isfinite(n) else (0.0, 0.0)
 
 
 def _q_from_cos_(cos_theta: np.ndarray, theta_cs_hat: float) -> np.ndarray:
@@ -122,13 +126,14 @@ def blend(goal_dir_img, v_f, lam: float) -> np.ndarray:
 
     v̂_f := v̂_g when v_f is zero; v = 0 when the goal direction is zero. |v| <= 1.
     """
-    g = unit(goal_dir_img)
-    if not g.any():
+    gx, gy = _unit_xy(goal_dir_img)                # element by element on Python floats
+    if not (gx or gy):
         return np.zeros(2)
-    vf = unit(v_f)
-    if not vf.any():
-        vf = g
-    return lam * g + (1.0 - lam) * vf
+    fx, fy = _unit_xy(v_f)
+    if not (fx or fy):
+        fx, fy = gx, gy
+    k = 1.0 - lam
+    return np.array([lam * gx + k * fx, lam * gy + k * fy])
 
 
 def field_map(points_px, goal_dir_img, grid_px, theta_cs_hat: float, r_px: float, s_px: float) -> np.ndarray:
