@@ -116,8 +116,10 @@ def _project_floor(rel_xy_m: np.ndarray, cam_from_world: np.ndarray, K: np.ndarr
     """`project_floor` with R_cam_from_body @ R_world_from_body.T given (the odometry projects
     through one attitude up to three times a frame)."""
     rel = np.asarray(rel_xy_m, np.float64).reshape(-1, 2)
-    pts_w = np.column_stack([rel, np.full(len(rel), -height_m)]).T
-    pts_cam = cam_from_world @ pts_w
+    pts = np.empty((len(rel), 3))                 # np.column_stack([rel, -h]), filled in place
+    pts[:, :2] = rel
+    pts[:, 2] = -height_m
+    pts_cam = cam_from_world @ pts.T
     z = np.where(pts_cam[2] > 1e-6, pts_cam[2], np.nan)
     uv = K @ (pts_cam / z)
     return uv[:2].T
@@ -351,9 +353,11 @@ class PlanarOdometry:
         if first:                               # nothing to chain to yet: not a loss
             self._p = self._p + self._v * max(dt, 0.0)
         elif tracked:
-            self._p = self._p + delta
             k = 1.0 - math.exp(-dt / p.velocity_tau_s) if p.velocity_tau_s > 0 else 1.0
-            self._v = self._v + k * (delta / dt - self._v)
+            # element by element on Python floats, as numpy does it on the 2-vectors
+            (px, py), (vx, vy), (dx, dy) = self._p.tolist(), self._v.tolist(), delta.tolist()
+            self._p = np.array([px + dx, py + dy])
+            self._v = np.array([vx + k * (dx / dt - vx), vy + k * (dy / dt - vy)])
             self._lost_since = None
         elif dt > 0.0:
             if self._lost_since is None:        # a new lost episode: a new bias

@@ -140,7 +140,7 @@ class TruePose:
         if st.t_s != self._t or self.pose is None:
             self._t = st.t_s
             self.R = np.asarray(st.R_world_from_body, float)
-            self.pose = Pose(st.t_s, np.asarray(st.position_m, float).copy(), quat_from_matrix(self.R))
+            self.pose = Pose(st.t_s, np.array(st.position_m, float), quat_from_matrix(self.R))
         return self.pose
 
     def __call__(self, _t_s: float | None = None) -> Pose:
