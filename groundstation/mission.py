@@ -195,7 +195,11 @@ class MissionProgress:
         return self.mission.waypoints_xy_m[min(self.index, len(self.mission.waypoints_xy_m) - 1)]
 
     def distance_m(self, position_xy_m) -> float:
-        d = self.active_waypoint_xy_m - np.asarray(position_xy_m, np.float64)
+        w, p = self.active_waypoint_xy_m, np.asarray(position_xy_m, np.float64)
+        if w.shape == p.shape == (2,) and w.dtype == np.float64:     # Python floats, the same values
+            (wx, wy), (px, py) = w.tolist(), p.tolist()
+            return float(np.hypot(wx - px, wy - py))
+        d = w - p
         return float(np.hypot(d[0], d[1]))
 
     def skip(self) -> tuple[str, ...]:

@@ -119,7 +119,9 @@ def slerp(q0, q1, a: float) -> np.ndarray:
 # ---- yaw ------------------------------------------------------------------------------------
 def yaw_of_quat(quat_xyzw) -> float:
     """Heading [rad] in (-pi, pi]: the z-y'-x'' yaw (where body +x points in the floor plane)."""
-    x, y, z, w = quat_xyzw
+    # float64 arrays as Python floats: the same arithmetic, without numpy's per-scalar cost
+    q = quat_xyzw.tolist() if isinstance(quat_xyzw, np.ndarray) and quat_xyzw.dtype == np.float64 else quat_xyzw
+    x, y, z, w = q
     return float(math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
 
 
