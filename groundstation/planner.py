@@ -115,8 +115,9 @@ class PlanRecord:
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    n = float(np.hypot(v[0], v[1]))
-    return v / n if n > 1e-12 else np.zeros(2)
+    x, y = np.asarray(v, np.float64).tolist()     # Python floats: the same divisions
+    n = float(np.hypot(x, y))
+    return np.array([x / n, y / n]) if n > 1e-12 else np.zeros(2)
 
 
 class GridGraph:
@@ -190,6 +191,7 @@ class Planner:
         self._progress: deque = deque()           # (t_s, x, y, asked speed) over stuck_time_s
         self._memo_field = None
         self._memo: dict = {}
+        self._bad_memo: tuple | None = None                            # (cells, map version, marks, bad)
         self._tie_break: tuple[tuple, np.ndarray] | None = None        # (leg key, cost factor)
         self._seg_memo: tuple[np.ndarray, np.ndarray] | None = None   # (route points, lengths between them)
         self._sight_memo: dict[int, np.ndarray] = {}                  # candidates -> the SIGHT_POINTS picked
@@ -397,7 +399,13 @@ class Planner:
         return float(np.sum(np.hypot(*np.diff(poly, axis=0).T) * 0.5 * (c[1:] + c[:-1])))
 
     def _bad(self, cells: np.ndarray) -> np.ndarray:
-        return (self.map.classes.reshape(-1)[cells] == PLAIN) | self.marked.reshape(-1)[cells]
+        """Which route cells are plain or marked; kept while the route, the map's classes and
+        the marks are the same (the route in use is asked every frame). Do not modify."""
+        memo = self._bad_memo
+        if memo is None or memo[0] is not cells or memo[1] != self.map.version or memo[2] is not self.marked:
+            bad = (self.map.classes.reshape(-1)[cells] == PLAIN) | self.marked.reshape(-1)[cells]
+            memo = self._bad_memo = (cells, self.map.version, self.marked, bad)
+        return memo[3]
 
     def _any_plain(self, cells: np.ndarray) -> bool:
         return bool(np.any(self._bad(cells)))
@@ -406,7 +414,7 @@ class Planner:
         """Metres of plain or marked cells along the whole route (beyond the vehicle's own cell)."""
         seg = np.hypot(*np.diff(np.vstack([xy, pts]), axis=0).T)
         own = np.append(seg[1:], self.map.resolution_m)
-        bad = self._bad(cells)
+        bad = self._bad(cells).copy()
         bad[0] = False
         return float(np.sum(own[bad]))
 
@@ -491,7 +499,7 @@ class Planner:
                     if around is not None:
                         cells, pts, aim = around
                 self._progress.clear()
-            route_xy = np.vstack([xy, pts])
+            route_xy = np.concatenate((xy.reshape(1, 2), pts))          # np.vstack([xy, pts])
             cost = float(self._dist[cells[0]])
             self._route_cells = cells
         else:
