@@ -191,6 +191,7 @@ class Planner:
         self._progress: deque = deque()           # (t_s, x, y, asked speed) over stuck_time_s
         self._memo_field = None
         self._memo: dict = {}
+        self._cell_max = np.array([tmap.shape[1] - 1, tmap.shape[0] - 1])[:, None, None]   # largest j, i
         self._bad_memo: tuple | None = None                            # (cells, map version, marks, bad)
         self._tie_break: tuple[tuple, np.ndarray] | None = None        # (leg key, cost factor)
         self._seg_memo: tuple[np.ndarray, np.ndarray] | None = None   # (route points, lengths between them)
@@ -293,20 +294,18 @@ class Planner:
         """Cost of the straight segments xy -> each target (K,), sampled at res / 2."""
         m = self.map
         res = m.resolution_m
-        ny, nx = m.shape
-        dx, dy = targets[:, 0] - xy[0], targets[:, 1] - xy[1]
-        d = np.hypot(dx, dy)
+        dv = (targets - xy).T                                              # (2, K)
+        d = np.hypot(dv[0], dv[1])
         n = np.maximum(1, np.ceil(d / (res / 2.0)).astype(int))
         nmax = int(n.max())
         t = (np.arange(nmax) + 0.5)[None, :] / n[:, None]                 # (K, nmax) in (0, 1)
-        # the sample points' cells, x and y apart (the same values as on (K, nmax, 2) points)
-        j = np.floor((xy[0] + t * dx[:, None] - m.origin_xy_m[0]) / res).astype(int)
-        i = np.floor((xy[1] + t * dy[:, None] - m.origin_xy_m[1]) / res).astype(int)
-        np.clip(j, 0, nx - 1, out=j)
-        np.clip(i, 0, ny - 1, out=i)
-        i *= nx
-        i += j
-        c = self._cost.reshape(-1).take(i)
+        # the sample points' cells, x and y stacked (2, K, nmax): the same values as on points
+        # (K, nmax, 2), in fewer array operations
+        ij = np.floor((xy[:, None, None] + t * dv[:, :, None] - m.origin_xy_m[:, None, None]) / res).astype(int)
+        np.clip(ij, 0, self._cell_max, out=ij)
+        flat = ij[1] * m.shape[1]
+        flat += ij[0]
+        c = self._cost.reshape(-1).take(flat)
         c[t >= 1.0] = 0.0
         return np.sum(c, axis=1) * (d / n)
 
