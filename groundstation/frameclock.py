@@ -76,7 +76,7 @@ class FrameClock:
             self._fit = None
             return
         g = np.fromiter(self._grabs, np.float64, n)
-        g_mean = g.mean()
+        g_mean = np.add.reduce(g) / n                  # g.mean(), without its Python layers
         b = float(ds_c @ (g - g_mean)) / sxx
         a = float(g_mean) - b * ds_mean
         self._fit = (a, b, s0) if b > 0 else None

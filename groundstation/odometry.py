@@ -164,7 +164,8 @@ def estimate_translation(prev_px, cur_px, camera: CameraModel, R_prev: np.ndarra
         agree = res <= max_residual_px
         if not agree.any():
             break
-        delta = d[agree].mean(axis=0)
+        on = d[agree]
+        delta = np.add.reduce(on, axis=0) / len(on)   # on.mean(axis=0), without its Python layers
     if delta.tobytes() != res_delta.tobytes():        # (the same delta, bit for bit: the same residuals)
         res = residuals(delta)
     return delta, res <= max_residual_px, res

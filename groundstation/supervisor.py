@@ -21,6 +21,7 @@ Operator requests (`request(cmd)`, any thread): abort | hold | resume | next | k
 """
 from __future__ import annotations
 
+import math
 import threading
 from collections import deque
 from dataclasses import dataclass, field
@@ -211,7 +212,7 @@ class Supervisor:
             # "next" is acted on by the loop (mission progress); the event is reported here.
 
         if self.state in AIRBORNE:
-            never_seen = not np.isfinite(inp.pose_age_s)
+            never_seen = not math.isfinite(inp.pose_age_s)
             if inp.pose_age_s > p.pose_timeout_s and not (never_seen and self.state == TAKEOFF):
                 ev.append(POSE_STALE)
                 self._land(t, inp.altitude_m, "pose stale")
