@@ -87,7 +87,7 @@ class SimMocap:
         self._dropouts.append((float(t0_s), float(t1_s)))
 
     def _in_dropout(self, t_s: float) -> bool:
-        return any(a <= t_s < b for a, b in self._dropouts)
+        return bool(self._dropouts) and any(a <= t_s < b for a, b in self._dropouts)
 
     def _t_of(self, k: int) -> float:
         return self.t0_s + k / self.rate_hz
