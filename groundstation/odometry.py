@@ -109,11 +109,19 @@ def floor_points(points_px: np.ndarray, camera: CameraModel, R_world_from_body: 
 def project_floor(rel_xy_m: np.ndarray, camera: CameraModel, R_world_from_body: np.ndarray,
                   height_m: float) -> np.ndarray:
     """Floor points relative to the camera (N, 2) {W} -> undistorted pixels (N, 2)."""
+    return _project_floor(rel_xy_m, camera.R_cam_from_body @ np.asarray(R_world_from_body).T, camera.K, height_m)
+
+
+def _project_floor(rel_xy_m: np.ndarray, cam_from_world: np.ndarray, K: np.ndarray, height_m: float) -> np.ndarray:
+    """`project_floor` with R_cam_from_body @ R_world_from_body.T given (the odometry projects
+    through one attitude up to three times a frame)."""
     rel = np.asarray(rel_xy_m, np.float64).reshape(-1, 2)
-    pts_w = np.column_stack([rel, np.full(len(rel), -height_m)]).T
-    pts_cam = camera.R_cam_from_body @ np.asarray(R_world_from_body).T @ pts_w
+    pts = np.empty((len(rel), 3))                 # np.column_stack([rel, -h]), filled in place
+    pts[:, :2] = rel
+    pts[:, 2] = -height_m
+    pts_cam = cam_from_world @ pts.T
     z = np.where(pts_cam[2] > 1e-6, pts_cam[2], np.nan)
-    uv = camera.K @ (pts_cam / z)
+    uv = K @ (pts_cam / z)
     return uv[:2].T
 
 
@@ -145,15 +153,21 @@ def estimate_translation(prev_px, cur_px, camera: CameraModel, R_prev: np.ndarra
         return np.zeros(2), np.zeros(n, bool), np.full(n, np.inf)
     d = P0 - P1                                       # c_k - c_{k-1} per inlier
     delta = _median(d[ok])
+    A = camera.R_cam_from_body @ np.asarray(R_cur).T
+
+    def residuals(delta):
+        res = _distance_px(_project_floor(P0 - delta, A, camera.K, h_cur_m), cur)
+        return np.where(ok & np.isfinite(res), res, np.inf)
+
     for _ in range(2):                                # refine on the agreeing inliers
-        res = _distance_px(project_floor(P0 - delta, camera, R_cur, h_cur_m), cur)
-        res = np.where(ok & np.isfinite(res), res, np.inf)
+        res, res_delta = residuals(delta), delta
         agree = res <= max_residual_px
         if not agree.any():
             break
-        delta = d[agree].mean(axis=0)
-    res = _distance_px(project_floor(P0 - delta, camera, R_cur, h_cur_m), cur)
-    res = np.where(ok & np.isfinite(res), res, np.inf)
+        on = d[agree]
+        delta = np.add.reduce(on, axis=0) / len(on)   # on.mean(axis=0), without its Python layers
+    if delta.tobytes() != res_delta.tobytes():        # (the same delta, bit for bit: the same residuals)
+        res = residuals(delta)
     return delta, res <= max_residual_px, res
 
 
@@ -340,9 +354,11 @@ class PlanarOdometry:
         if first:                               # nothing to chain to yet: not a loss
             self._p = self._p + self._v * max(dt, 0.0)
         elif tracked:
-            self._p = self._p + delta
             k = 1.0 - math.exp(-dt / p.velocity_tau_s) if p.velocity_tau_s > 0 else 1.0
-            self._v = self._v + k * (delta / dt - self._v)
+            # element by element on Python floats, as numpy does it on the 2-vectors
+            (px, py), (vx, vy), (dx, dy) = self._p.tolist(), self._v.tolist(), delta.tolist()
+            self._p = np.array([px + dx, py + dy])
+            self._v = np.array([vx + k * (dx / dt - vx), vy + k * (dy / dt - vy)])
             self._lost_since = None
         elif dt > 0.0:
             if self._lost_since is None:        # a new lost episode: a new bias

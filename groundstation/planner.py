@@ -115,8 +115,9 @@ class PlanRecord:
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    n = float(np.hypot(v[0], v[1]))
-    return v / n if n > 1e-12 else np.zeros(2)
+    x, y = np.asarray(v, np.float64).tolist()     # Python floats: the same divisions
+    n = float(np.hypot(x, y))
+    return np.array([x / n, y / n]) if n > 1e-12 else np.zeros(2)
 
 
 class GridGraph:
@@ -144,12 +145,19 @@ class GridGraph:
         self.a, self.b = np.concatenate(a), np.concatenate(b)
         self.length = np.concatenate(length)
         self.s1, self.s2 = np.concatenate(s1), np.concatenate(s2)
+        # The CSR layout `csr_matrix((w, (a, b)))` gives depends only on (a, b): learnt once, with
+        # each edge's number as its value, so a search only permutes its weights into it
+        # (no COO -> CSR conversion per search; the same matrix, entry for entry)
+        g = csr_matrix((np.arange(1.0, len(self.a) + 1.0), (self.a, self.b)), shape=(self.n, self.n))
+        self._csr_order = g.data.astype(np.int64) - 1
+        self._csr_indices, self._csr_indptr = g.indices, g.indptr
 
     def cost_to_go(self, cell_cost: np.ndarray, goal: int) -> tuple[np.ndarray, np.ndarray]:
         """(cost-to-go (N,), predecessor toward the goal (N,)) by Dijkstra from `goal`."""
         c = cell_cost.ravel()
         w = self.length * 0.25 * (c[self.a] + c[self.b] + c[self.s1] + c[self.s2])
-        g = csr_matrix((w, (self.a, self.b)), shape=(self.n, self.n))
+        g = csr_matrix((w[self._csr_order], self._csr_indices.copy(), self._csr_indptr.copy()),
+                       shape=(self.n, self.n))
         dist, pred = dijkstra(g, directed=False, indices=goal, return_predecessors=True)
         return dist, pred
 
@@ -183,6 +191,11 @@ class Planner:
         self._progress: deque = deque()           # (t_s, x, y, asked speed) over stuck_time_s
         self._memo_field = None
         self._memo: dict = {}
+        self._cell_max = np.array([tmap.shape[1] - 1, tmap.shape[0] - 1])[:, None, None]   # largest j, i
+        self._bad_memo: tuple | None = None                            # (cells, map version, marks, bad)
+        self._tie_break: tuple[tuple, np.ndarray] | None = None        # (leg key, cost factor)
+        self._seg_memo: tuple[np.ndarray, np.ndarray] | None = None   # (route points, lengths between them)
+        self._sight_memo: dict[int, np.ndarray] = {}                  # candidates -> the SIGHT_POINTS picked
         self._stuck_now = False
         self._plain_stucks = 0                     # ways round tried at plain floor this leg
         self.searches = 0
@@ -234,16 +247,25 @@ class Planner:
         if marks:
             cost = cost + self.marked * p.cost_marked
         if self._leg_start is not None and self._goal_cell is not None and p.tie_break_frac > 0:
+            cost = cost * self._tie_break_factor()
+        if len(self._route_cells) and p.switch_margin_frac > 0:
+            flat = cost.reshape(-1)
+            flat[self._route_cells] *= 1.0 - p.switch_margin_frac
+        return cost
+
+    def _tie_break_factor(self) -> np.ndarray:
+        """(ny, nx): 1 + tie_break_frac right of the leg's start -> waypoint line, else 1; kept
+        for the leg (it changes only with the leg's start or goal cell)."""
+        key = (self._leg_start.tobytes(), self._goal_cell)
+        if self._tie_break is None or self._tie_break[0] != key:
+            m = self.map
             g = m.cell_center(*np.unravel_index(self._goal_cell, m.shape))
             d = g - self._leg_start
             ii, jj = np.indices(m.shape)
             cc = m.cell_center(ii, jj) - self._leg_start
             right = d[0] * cc[..., 1] - d[1] * cc[..., 0] < 0
-            cost = cost * np.where(right, 1.0 + p.tie_break_frac, 1.0)
-        if len(self._route_cells) and p.switch_margin_frac > 0:
-            flat = cost.reshape(-1)
-            flat[self._route_cells] *= 1.0 - p.switch_margin_frac
-        return cost
+            self._tie_break = (key, np.where(right, 1.0 + self.params.tie_break_frac, 1.0))
+        return self._tie_break[1]
 
     def _search(self) -> float:
         """A new cost-to-go field; returns its time [ms]."""
@@ -271,34 +293,50 @@ class Planner:
     def _line_cost(self, xy: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """Cost of the straight segments xy -> each target (K,), sampled at res / 2."""
         m = self.map
-        step = m.resolution_m / 2.0
-        d = np.hypot(*(targets - xy).T)
-        n = np.maximum(1, np.ceil(d / step).astype(int))
+        res = m.resolution_m
+        dv = (targets - xy).T                                              # (2, K)
+        d = np.hypot(dv[0], dv[1])
+        n = np.maximum(1, np.ceil(d / (res / 2.0)).astype(int))
         nmax = int(n.max())
         t = (np.arange(nmax) + 0.5)[None, :] / n[:, None]                 # (K, nmax) in (0, 1)
-        valid = t < 1.0
-        pts = xy + t[..., None] * (targets - xy)[:, None, :]
-        ij = np.floor((pts - m.origin_xy_m) / m.resolution_m).astype(int)
-        ij[..., 0] = np.clip(ij[..., 0], 0, m.shape[1] - 1)
-        ij[..., 1] = np.clip(ij[..., 1], 0, m.shape[0] - 1)
-        c = self._cost[ij[..., 1], ij[..., 0]]
-        return np.sum(np.where(valid, c, 0.0), axis=1) * (d / n)
+        # the sample points' cells, x and y stacked (2, K, nmax): the same values as on points
+        # (K, nmax, 2), in fewer array operations
+        ij = np.floor((xy[:, None, None] + t * dv[:, :, None] - m.origin_xy_m[:, None, None]) / res).astype(int)
+        np.clip(ij, 0, self._cell_max, out=ij)
+        flat = ij[1] * m.shape[1]
+        flat += ij[0]
+        c = self._cost.reshape(-1).take(flat)
+        c[t >= 1.0] = 0.0
+        return np.sum(c, axis=1) * (d / n)
+
+    def _segments(self, xy: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        """`np.hypot(*np.diff(np.vstack([xy, pts]), axis=0).T)`: the length into each route point
+        from the one before (the first from xy); those between route points are kept per route."""
+        memo = self._seg_memo
+        if memo is None or memo[0] is not pts:
+            memo = self._seg_memo = (pts, np.hypot(*np.diff(pts, axis=0).T))
+        return np.concatenate(((np.hypot(pts[0, 0] - xy[0], pts[0, 1] - xy[1]),), memo[1]))
 
     def _aim(self, xy: np.ndarray, cells: np.ndarray, pts: np.ndarray) -> np.ndarray:
         """The point v_g aims at: toward the farthest route point within SIGHT_M whose straight
         line costs no more than the route to it (string pulling), at most lookahead_m away."""
         p = self.params
-        arc = np.cumsum(np.hypot(*np.diff(np.vstack([xy, pts]), axis=0).T))
-        cand = np.flatnonzero((arc <= SIGHT_M) & (np.arange(len(pts)) > 0))
-        if not len(cand):
+        arc = np.cumsum(self._segments(xy, pts))
+        # route points 1.. within sight (arc does not decrease: they are the first ones)
+        m = int(np.count_nonzero(arc <= SIGHT_M))
+        if m <= 1:
             return pts[min(1, len(pts) - 1)]
-        if len(cand) > SIGHT_POINTS:
-            cand = cand[np.linspace(0, len(cand) - 1, SIGHT_POINTS).round().astype(int)]
+        cand = self._sight_memo.get(m)
+        if cand is None:
+            cand = np.arange(1, m)
+            if len(cand) > SIGHT_POINTS:
+                cand = cand[np.linspace(0, len(cand) - 1, SIGHT_POINTS).round().astype(int)]
+            self._sight_memo[m] = cand
         route_cost = self._dist[cells[0]] - self._dist[cells[cand]]
         start_cost = self._cost.reshape(-1)[cells[0]] * self.map.resolution_m
-        ok = self._line_cost(xy, pts[cand]) <= route_cost * 1.1 + start_cost
-        target = pts[cand[np.flatnonzero(ok)[-1]]] if ok.any() else pts[cand[0]]
-        d = float(np.hypot(*(target - xy)))
+        ok = np.flatnonzero(self._line_cost(xy, pts[cand]) <= route_cost * 1.1 + start_cost)
+        target = pts[cand[ok[-1]]] if len(ok) else pts[cand[0]]
+        d = float(np.hypot(target[0] - xy[0], target[1] - xy[1]))
         return target if d <= p.lookahead_m else xy + (target - xy) * (p.lookahead_m / d)
 
     def _blind_run(self, cells: np.ndarray, pts: np.ndarray, xy: np.ndarray,
@@ -307,14 +345,16 @@ class Planner:
         begins within `within_m` (default blind_lookahead_m) ahead, up to the next textured
         unmarked cell; (0, 0) if none."""
         within = self.params.blind_lookahead_m if within_m is None else within_m
-        cls = self.map.classes.reshape(-1)[cells]
         bad = self._bad(cells)
-        seg = np.hypot(*np.diff(np.vstack([xy, pts]), axis=0).T)        # into each route point
+        if not bad.any():                       # all textured and unmarked (the usual case)
+            return 0.0, 0.0
+        seg = self._segments(xy, pts)                                    # into each route point
         s = np.cumsum(seg)
         first = np.flatnonzero(bad & (s - seg <= within))
         if not len(first):
             return 0.0, 0.0
         k0 = int(first[0])
+        cls = self.map.classes.reshape(-1)[cells]
         rest = np.flatnonzero((cls[k0:] == TEXTURED) & ~bad[k0:])
         k1 = k0 + int(rest[0]) if len(rest) else len(cells)
         own = np.append(seg[1:], self.map.resolution_m)                  # each point's share onward
@@ -358,7 +398,13 @@ class Planner:
         return float(np.sum(np.hypot(*np.diff(poly, axis=0).T) * 0.5 * (c[1:] + c[:-1])))
 
     def _bad(self, cells: np.ndarray) -> np.ndarray:
-        return (self.map.classes.reshape(-1)[cells] == PLAIN) | self.marked.reshape(-1)[cells]
+        """Which route cells are plain or marked; kept while the route, the map's classes and
+        the marks are the same (the route in use is asked every frame). Do not modify."""
+        memo = self._bad_memo
+        if memo is None or memo[0] is not cells or memo[1] != self.map.version or memo[2] is not self.marked:
+            bad = (self.map.classes.reshape(-1)[cells] == PLAIN) | self.marked.reshape(-1)[cells]
+            memo = self._bad_memo = (cells, self.map.version, self.marked, bad)
+        return memo[3]
 
     def _any_plain(self, cells: np.ndarray) -> bool:
         return bool(np.any(self._bad(cells)))
@@ -367,7 +413,7 @@ class Planner:
         """Metres of plain or marked cells along the whole route (beyond the vehicle's own cell)."""
         seg = np.hypot(*np.diff(np.vstack([xy, pts]), axis=0).T)
         own = np.append(seg[1:], self.map.resolution_m)
-        bad = self._bad(cells)
+        bad = self._bad(cells).copy()
         bad[0] = False
         return float(np.sum(own[bad]))
 
@@ -452,7 +498,7 @@ class Planner:
                     if around is not None:
                         cells, pts, aim = around
                 self._progress.clear()
-            route_xy = np.vstack([xy, pts])
+            route_xy = np.concatenate((xy.reshape(1, 2), pts))          # np.vstack([xy, pts])
             cost = float(self._dist[cells[0]])
             self._route_cells = cells
         else:

@@ -140,7 +140,7 @@ class TruePose:
         if st.t_s != self._t or self.pose is None:
             self._t = st.t_s
             self.R = np.asarray(st.R_world_from_body, float)
-            self.pose = Pose(st.t_s, np.asarray(st.position_m, float).copy(), quat_from_matrix(self.R))
+            self.pose = Pose(st.t_s, np.array(st.position_m, float), quat_from_matrix(self.R))
         return self.pose
 
     def __call__(self, _t_s: float | None = None) -> Pose:
@@ -230,7 +230,7 @@ def run_simulation(loop: ClosedLoop, vehicle: SimVehicleLike, camera: SimCameraL
     pending_mocap: list[Pose] = []
     pending_veh: list[Pose] = []
     path_len = 0.0
-    prev_xy = np.asarray(vehicle.state.position_m[:2], float).copy()
+    prev_x, prev_y = np.asarray(vehicle.state.position_m[:2], float).tolist()
     rows: list[dict] = []
     path: list[np.ndarray] = []
     lost: list[bool] = []
@@ -344,9 +344,9 @@ def run_simulation(loop: ClosedLoop, vehicle: SimVehicleLike, camera: SimCameraL
                 break
             vehicle.step(dt)
             t += dt
-            xy = np.asarray(vehicle.state.position_m[:2], float)
-            path_len += float(np.hypot(*(xy - prev_xy)))
-            prev_xy = xy
+            x, y = np.asarray(vehicle.state.position_m[:2], float).tolist()   # floats: every physics step
+            path_len += float(np.hypot(x - prev_x, y - prev_y))
+            prev_x, prev_y = x, y
     finally:
         if procs is not None:
             try:
