@@ -25,13 +25,6 @@ import numpy as np
 
 from groundstation.config import ConfigError
 
-try:
-    # The gufunc np.linalg.solve calls for one right-hand side, without its per-call checks and
-    # error-state context: the same LAPACK call in a quarter of the time (step 8, every frame).
-    from numpy.linalg._umath_linalg import solve1 as _lapack_solve1
-except ImportError:      # another numpy's layout: np.linalg.solve itself
-    _lapack_solve1 = None
-
 DEFAULT_R_CAM_FROM_BODY = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 DISTORTION_MODELS = {"none", "plumb_bob", "rational_polynomial", "equidistant"}
 
@@ -144,14 +137,7 @@ class CameraModel:
 
     def image_dir_to_body(self, v_img: np.ndarray) -> np.ndarray:
         """Step 8: image direction (2,) -> unit body xy direction (2,), or zeros."""
-        rhs = np.array([v_img[0], v_img[1], 0.0])
-        d = None
-        if _lapack_solve1 is not None and self.K.dtype == np.float64 and self.K.shape == (3, 3):
-            d = _lapack_solve1(self.K, rhs, signature="dd->d")
-            if not np.isfinite(d).all():
-                d = None                   # singular or not finite: np.linalg.solve says which
-        if d is None:
-            d = np.linalg.solve(self.K, rhs)
+        d = np.linalg.solve(self.K, np.array([v_img[0], v_img[1], 0.0]))
         b = (self.R_cam_from_body.T @ d)[:2]
         n = math.hypot(b[0], b[1])
         return b / n if n > 1e-12 else np.zeros(2)
