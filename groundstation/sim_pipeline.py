@@ -47,11 +47,11 @@ the render child detecting on a second thread of its own while it renders the ne
 (measured on a quiet machine, 16:47, 4 rounds interleaved: 4.12 / 3.73 ms a frame against 3.76 /
 3.45 without; +0.1-0.25 ms of CPU in the child).
 The children's CPU is their work: messages and copies are ~0.25 ms a frame of the 6.9.
-Also measured and dropped (2026-12-15 18:05-19:02, interleaved in one process,
-paper_textured unless said; medians of 4-6): the corner selection in the front-end child, the render child
-writing the response into a ring of its own (3.91 against 3.41 ms a frame: the render child
-2.77 instead of 3.27 ms of CPU, the front end 2.60 instead of 1.89: it reads the response cold,
-from the other core); the parent drawing each capture's noise into a ring (3.67 against 3.51;
+Also measured and dropped (2026-12-15 18:05-19:02, interleaved in one process, paper_textured
+unless said; medians of 4-6): the corner selection in the front-end child, the render child
+writing the response into a ring of its own (3.91 against 3.41 ms a frame: the render child 2.77
+instead of 3.27 ms of CPU, the front end 2.60 instead of 1.89: it reads the response cold, from
+the other core); the parent drawing each capture's noise into a ring (3.67 against 3.51;
 paper_plain_strip 3.41 against 3.46: the parent +0.3 ms, the child -0.25); SCHED_BATCH for the
 children or the parent, nice +2 / +5 for the front end, +2 for the render child (3.40-3.50
 against 3.44-3.47: noise).
