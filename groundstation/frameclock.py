@@ -43,8 +43,8 @@ class FrameClock:
                              f"got {latency_s}, {min_fit}, {window}")
         self.latency_s = float(latency_s)
         self.min_fit = int(min_fit)
-        self._pts: deque[tuple[int, float]] = deque(maxlen=int(window))
-        self._grabs: deque[float] = deque(maxlen=int(window))  # the grab stamps of _pts, for the fit
+        self._seqs: deque[int] = deque(maxlen=int(window))     # the window: frame numbers
+        self._grabs: deque[float] = deque(maxlen=int(window))  # ... and their grab stamps [s]
         self._consecutive: dict[int, tuple[np.ndarray, float, float]] = {}   # n -> the seq terms of the fit
         self._fit: tuple[float, float, int] | None = None      # (a at seq0, b [s/frame], seq0)
         self._off_line = 0                                     # same-side outliers in a row
@@ -57,20 +57,19 @@ class FrameClock:
         return a + b * (seq - s0)
 
     def _refit(self) -> None:
-        if len(self._pts) < self.min_fit:
+        n = len(self._seqs)
+        if n < self.min_fit:
             self._fit = None
             return
-        n = len(self._pts)
-        s0 = self._pts[-1][0]                          # centred on the newest: well conditioned
-        if s0 - self._pts[0][0] == n - 1:
+        s0 = self._seqs[-1]                            # centred on the newest: well conditioned
+        if s0 - self._seqs[0] == n - 1:
             # consecutive numbers (no frame dropped in the window, the usual case): the seq side
             # of the fit is the same every frame, computed once per window length
             seq_terms = self._consecutive.get(n)
             if seq_terms is None:
                 seq_terms = self._consecutive[n] = self._seq_terms(np.arange(1 - n, 1, dtype=np.float64))
         else:
-            s = np.fromiter((p[0] for p in self._pts), np.float64, n)
-            seq_terms = self._seq_terms(s - s0)
+            seq_terms = self._seq_terms(np.fromiter(self._seqs, np.float64, n) - s0)
         ds_c, sxx, ds_mean = seq_terms
         if sxx <= 0.0:
             self._fit = None
@@ -92,7 +91,7 @@ class FrameClock:
     def exposure(self, grab_s: float, seq: int) -> float:
         """The exposure time [s] of the frame grabbed at `grab_s` with number `seq`."""
         grab_s, seq = float(grab_s), int(seq)
-        if self._pts and seq <= self._pts[-1][0]:
+        if self._seqs and seq <= self._seqs[-1]:
             self.restart()
         predicted = self._line(seq)
         if predicted is not None and abs(grab_s - predicted) > 0.5 * self._fit[1]:
@@ -103,14 +102,14 @@ class FrameClock:
                 return predicted - self.latency_s          # an outlier: the grid knows better
             self.restart()
         self._off_line = 0
-        self._pts.append((seq, grab_s))
+        self._seqs.append(seq)
         self._grabs.append(grab_s)
         self._refit()
         line = self._line(seq)
         return (grab_s if line is None else line) - self.latency_s
 
     def restart(self) -> None:
-        self._pts.clear()
+        self._seqs.clear()
         self._grabs.clear()
         self._fit = None
         self._off_line, self._off_sign = 0, 0.0

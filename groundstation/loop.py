@@ -225,7 +225,7 @@ class ClosedLoop:
             xy = None if xy is None else xy[:2]
         else:
             xy = odo.position_xy_m if odo is not None and self.odometry.initialised else None
-        if xy is None or not all(math.isfinite(v) for v in np.asarray(xy, np.float64).ravel().tolist()):
+        if xy is None or not (math.isfinite(xy[0]) and math.isfinite(xy[1])):
             return math.nan
         if self.texture_map is None:
             map_params, plan_params = self._planner_params

@@ -139,12 +139,9 @@ def goal_velocity_world(position_xy_m, waypoint_xy_m, speed_mps: float, params: 
     inside the slow-down radius (never below min_speed_mps), zero exactly at the waypoint.
     With `aim_xy_m` (a planner's sub-goal) v_g points at it instead, its speed still set by
     the distance to the waypoint."""
-    p = np.asarray(position_xy_m, np.float64)
-    w = np.asarray(waypoint_xy_m, np.float64)
-    if p.shape != (2,) or w.shape != (2,) or (aim_xy_m is not None and np.shape(aim_xy_m) != (2,)):
-        return _goal_velocity_world_arrays(p, w, speed_mps, params, aim_xy_m)
-    # 2-vectors (every frame): the same arithmetic element by element on Python floats
-    (px, py), (wx, wy) = p.tolist(), w.tolist()
+    # element by element on Python floats (every frame): numpy's arithmetic on the 2-vectors
+    px, py = np.asarray(position_xy_m, np.float64).reshape(2).tolist()
+    wx, wy = np.asarray(waypoint_xy_m, np.float64).reshape(2).tolist()
     dx, dy = wx - px, wy - py
     d = float(np.hypot(dx, dy))
     if d < 1e-9:
@@ -152,29 +149,12 @@ def goal_velocity_world(position_xy_m, waypoint_xy_m, speed_mps: float, params: 
     scale = min(1.0, d / params.slow_radius_m) if params.slow_radius_m > 0 else 1.0
     speed = max(speed_mps * scale, min(params.min_speed_mps, speed_mps))
     if aim_xy_m is not None:
-        ax, ay = np.asarray(aim_xy_m, np.float64).tolist()
+        ax, ay = np.asarray(aim_xy_m, np.float64).reshape(2).tolist()
         ax, ay = ax - px, ay - py
         a = float(np.hypot(ax, ay))
         if a >= 1e-9:
             return np.array([ax / a * speed, ay / a * speed])
     return np.array([dx / d * speed, dy / d * speed])
-
-
-def _goal_velocity_world_arrays(p: np.ndarray, w: np.ndarray, speed_mps: float, params: ControllerParams,
-                                aim_xy_m=None) -> np.ndarray:
-    """`goal_velocity_world` on arrays of any shape, as numpy broadcasts them."""
-    d_vec = w - p
-    d = float(np.hypot(d_vec[0], d_vec[1]))
-    if d < 1e-9:
-        return np.zeros(2)
-    scale = min(1.0, d / params.slow_radius_m) if params.slow_radius_m > 0 else 1.0
-    speed = max(speed_mps * scale, min(params.min_speed_mps, speed_mps))
-    if aim_xy_m is not None:
-        a_vec = np.asarray(aim_xy_m, np.float64) - p
-        a = float(np.hypot(a_vec[0], a_vec[1]))
-        if a >= 1e-9:
-            return a_vec / a * speed
-    return d_vec / d * speed
 
 
 def world_to_body_xy(v_world_xy, yaw_rad: float) -> np.ndarray:
@@ -195,12 +175,9 @@ class MissionProgress:
         return self.mission.waypoints_xy_m[min(self.index, len(self.mission.waypoints_xy_m) - 1)]
 
     def distance_m(self, position_xy_m) -> float:
-        w, p = self.active_waypoint_xy_m, np.asarray(position_xy_m, np.float64)
-        if w.shape == p.shape == (2,) and w.dtype == np.float64:     # Python floats, the same values
-            (wx, wy), (px, py) = w.tolist(), p.tolist()
-            return float(np.hypot(wx - px, wy - py))
-        d = w - p
-        return float(np.hypot(d[0], d[1]))
+        wx, wy = self.active_waypoint_xy_m.tolist()              # Python floats, the same values
+        px, py = np.asarray(position_xy_m, np.float64).reshape(2).tolist()
+        return float(np.hypot(wx - px, wy - py))
 
     def skip(self) -> tuple[str, ...]:
         """Operator 'next': make the following waypoint active (completes after the last)."""

@@ -411,8 +411,7 @@ class Planner:
 
     def _plain_length(self, cells: np.ndarray, pts: np.ndarray, xy: np.ndarray) -> float:
         """Metres of plain or marked cells along the whole route (beyond the vehicle's own cell)."""
-        seg = np.hypot(*np.diff(np.vstack([xy, pts]), axis=0).T)
-        own = np.append(seg[1:], self.map.resolution_m)
+        own = np.append(self._segments(xy, pts)[1:], self.map.resolution_m)
         bad = self._bad(cells).copy()
         bad[0] = False
         return float(np.sum(own[bad]))

@@ -129,15 +129,14 @@ class TextureMap:
     # ---- geometry ------------------------------------------------------------------------
     def cell_of(self, xy_m) -> tuple[int, int] | None:
         """(i, j) of the cell holding `xy_m`, or None outside the map."""
-        x, y = np.asarray(xy_m, float).reshape(2).tolist()
+        x, y = np.asarray(xy_m, float).reshape(2).tolist()     # Python floats: the same floor, cheaper
         ox, oy = self.origin_xy_m.tolist()
         qx, qy = (x - ox) / self.resolution_m, (y - oy) / self.resolution_m
-        if abs(qx) < 2.0 ** 62 and abs(qy) < 2.0 ** 62:    # Python floats: the same floor, cheaper
-            j, i = math.floor(qx), math.floor(qy)
-        else:                                             # far off, or not finite: as numpy casts it
-            j, i = np.floor((np.asarray(xy_m, float).reshape(2) - self.origin_xy_m) / self.resolution_m).astype(int)
+        if not (math.isfinite(qx) and math.isfinite(qy)):
+            return None
+        j, i = math.floor(qx), math.floor(qy)
         if 0 <= i < self.shape[0] and 0 <= j < self.shape[1]:
-            return int(i), int(j)
+            return i, j
         return None
 
     def cell_center(self, i, j) -> np.ndarray:

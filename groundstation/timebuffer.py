@@ -71,17 +71,23 @@ class PoseBuffer:
         span (returned as stored, with its own t_s); None when empty."""
         if not self._t:
             return None
+        p0, p1, a = self._bracket(t_s)
+        if p1 is None:
+            return p0
+        return Pose(float(t_s), self._lerp(p0, p1, a), slerp(p0.quat_xyzw, p1.quat_xyzw, a))
+
+    def _bracket(self, t_s: float) -> tuple[Pose, Pose | None, float]:
+        """(p0, p1, a): `t_s` lies a of the way from sample p0 to p1; (the sample, None, 0)
+        at a sample or outside the span (clamped). Not empty."""
         i = bisect.bisect_right(self._t, t_s)
         if i == 0:
-            return self._p[0]
+            return self._p[0], None, 0.0
         if i == len(self._t):
-            return self._p[-1]
+            return self._p[-1], None, 0.0
         t0, t1 = self._t[i - 1], self._t[i]
         if t_s == t0:
-            return self._p[i - 1]
-        a = (t_s - t0) / (t1 - t0)
-        p0, p1 = self._p[i - 1], self._p[i]
-        return Pose(float(t_s), self._lerp(p0, p1, a), slerp(p0.quat_xyzw, p1.quat_xyzw, a))
+            return self._p[i - 1], None, 0.0
+        return self._p[i - 1], self._p[i], (t_s - t0) / (t1 - t0)
 
     @staticmethod
     def _lerp(p0: Pose, p1: Pose, a: float) -> np.ndarray:
@@ -96,12 +102,8 @@ class PoseBuffer:
         """`at(t_s).position_m` (float64), without the attitude's interpolation; None when empty."""
         if not self._t:
             return None
-        i = bisect.bisect_right(self._t, t_s)
-        if i == 0 or i == len(self._t) or t_s == self._t[i - 1]:
-            k = 0 if i == 0 else (-1 if i == len(self._t) else i - 1)
-            return np.asarray(self._p[k].position_m, np.float64)
-        t0, t1 = self._t[i - 1], self._t[i]
-        return self._lerp(self._p[i - 1], self._p[i], (t_s - t0) / (t1 - t0))
+        p0, p1, a = self._bracket(t_s)
+        return np.asarray(p0.position_m, np.float64) if p1 is None else self._lerp(p0, p1, a)
 
     def attitude_position_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """`at(t_s)` as (R_world_from_body (3, 3), position_m (3,)): the `state_at` callable a

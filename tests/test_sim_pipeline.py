@@ -1,6 +1,7 @@
 """The pipelined batch simulator (render and front end on worker threads, or in child
 processes) gives the very same frames, summary and trajectory as everything on one thread, for
 a seed, faults included; its children never outlive a run, whatever way it ends."""
+import contextlib
 import json
 import multiprocessing as mp
 import os
@@ -266,21 +267,37 @@ def test_the_sensor_noise_is_the_saturated_sum_of_the_seeded_gaussian_table(sigm
         assert cam._noise_rng.bit_generator.state["state"] == ref_rng.bit_generator.state["state"]
 
 
-def test_a_child_that_stops_answering_gives_one_error_after_the_wait_not_a_hang():
+@contextlib.contextmanager
+def camera_in_a_child(tracker, wait_s: float):
+    """A camera rendering in a child process and feeding `tracker`'s front-end child (the
+    pipeline waits `wait_s` for a frame); both stopped on the way out, whatever happened."""
     cam = SimCamera(tex_world(), CAM, SimCameraParams(), seed=2)
-    procs = ProcessPipeline(FeatureTracker.from_config(load_config(), CAM), cam.frame_nbytes, wait_s=1.0)
+    procs = ProcessPipeline(tracker, cam.frame_nbytes, wait_s=wait_s)
     cam.start_process_pipeline(procs)
-    frontend = next(p for p in mp.active_children() if p.name == "sim-frontend")
-    os.kill(frontend.pid, signal.SIGSTOP)
-    flight = StraightFlight()
     try:
-        with pytest.raises(PipelineError, match=r"^simulation pipeline: no frame from the children for 1 s$"):
-            while flight.t < 2.0:
-                flight.step(cam)
+        yield cam
     finally:
-        os.kill(frontend.pid, signal.SIGCONT)
         cam.stop_pipeline(abort=True)
         procs.close()
+
+
+def fly_until_it_fails(cam, seconds: float, match: str) -> StraightFlight:
+    """Poll `cam` along a straight flight until the pipeline raises `match` (within `seconds`)."""
+    flight = StraightFlight()
+    with pytest.raises(PipelineError, match=match):
+        while flight.t < seconds:
+            flight.step(cam)
+    return flight
+
+
+def test_a_child_that_stops_answering_gives_one_error_after_the_wait_not_a_hang():
+    with camera_in_a_child(FeatureTracker.from_config(load_config(), CAM), wait_s=1.0) as cam:
+        frontend = next(p for p in mp.active_children() if p.name == "sim-frontend")
+        os.kill(frontend.pid, signal.SIGSTOP)
+        try:
+            flight = fly_until_it_fails(cam, 2.0, r"^simulation pipeline: no frame from the children for 1 s$")
+        finally:
+            os.kill(frontend.pid, signal.SIGCONT)
     assert flight.t < 1.0           # the first frame due (at ~0.15 s) was the one waited for
     assert not mp.active_children()
 
@@ -300,16 +317,7 @@ class FailingDetector(FeatureTracker):
 
 def test_a_detection_that_fails_in_the_render_child_gives_one_error_naming_it_and_no_child_left():
     FailingDetector.calls = 0
-    cam = SimCamera(tex_world(), CAM, SimCameraParams(), seed=2)
-    procs = ProcessPipeline(FailingDetector(FrontendParams.from_config(load_config()), CAM), cam.frame_nbytes, wait_s=5.0)
-    cam.start_process_pipeline(procs)
-    flight = StraightFlight()
-    try:
-        with pytest.raises(PipelineError, match=r"^simulation pipeline: render: ValueError: corner response failed$"):
-            while flight.t < 3.0:
-                flight.step(cam)
-    finally:
-        cam.stop_pipeline(abort=True)
-        procs.close()
+    with camera_in_a_child(FailingDetector(FrontendParams.from_config(load_config()), CAM), wait_s=5.0) as cam:
+        flight = fly_until_it_fails(cam, 3.0, r"^simulation pipeline: render: ValueError: corner response failed$")
     assert flight.t < 1.5           # the failed frame (the 20th, delivered at ~0.8 s) was the one
     assert not mp.active_children()
