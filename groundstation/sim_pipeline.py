@@ -55,6 +55,21 @@ the other core); the parent drawing each capture's noise into a ring (3.67 again
 paper_plain_strip 3.41 against 3.46: the parent +0.3 ms, the child -0.25); SCHED_BATCH for the
 children or the parent, nice +2 / +5 for the front end, +2 for the render child (3.40-3.50
 against 3.44-3.47: noise).
+And on 2026-12-15 20:34-20:55 (paper_plain_strip, interleaved in one process, medians of 6-10,
+on a quiet machine), each with the same results: the detection cut in bands of cell rows, the
+render child detecting the top rows and the front end the others after its LK, the strongest
+100 of both bands kept (the same corners as one detector on 800 frames: a band's response needs
+only its rows and two more) - 2 of 4 rows: 3.97 against 3.51 ms a frame, 3 of 4: 3.77 (the
+render child 2.54 / 2.89 ms of CPU instead of 3.51, the front end 3.37 / 2.52 instead of 1.82);
+the front-end child rendering the clean floor into the slot for the render child (which then
+adds the noise and detects): 3.72 against 3.51 (render 2.84 instead of 3.42, front end 2.82
+instead of 1.84); the parent rendering it: 3.94 against 3.47 (parent 2.23 instead of 1.38,
+render 2.65 instead of 3.51); the render child alone on one core, the parent and front end on
+the other: 3.30 / 3.46 / 3.43 against 3.49 / 3.64 / 3.41 (three A/Bs: noise). Spinning 0.3 ms
+more a frame costs +0.22 ms of wall time in the render child, +0.07 in the parent, -0.05 in the
+front end (noise), yet each move above made the wall time worse: the work costs more CPU where
+it lands (cold caches, another wake-up a frame) than it saves where it left, and with two cores
+and ~95 % of them busy the wall time follows the sum.
 
 Frames travel through `FrameRing`: anonymous shared memory (`mmap(-1)`, MAP_SHARED) made
 before the fork and inherited by the children, so there is no name in /dev/shm to unlink or to
@@ -97,6 +112,7 @@ import numpy as np
 
 WAIT_S = 60.0               # ours: a frame takes milliseconds; a minute without one is a hung child
 POLL_S = 0.25               # ours: how often a wait checks that the children are alive
+REPORT_S = 1.0              # ours: a failing pipeline's wait for the error a child sent on its way out
 STOP_S = 5.0                # ours: a child's time to finish after the stop message
 DEFAULT_SLOTS = 12          # ours: > the captures in flight (latency 150 ms = ~5 frames), render-ahead, the tracked one
 PR_SET_PDEATHSIG = 1        # linux/prctl.h
@@ -344,7 +360,21 @@ class ProcessPipeline:
     def check_children(self) -> None:
         for role, proc in self._children:
             if proc.exitcode is not None:
+                self._raise_reported()
                 raise PipelineError(f"simulation pipeline: the {role} process died (exit code {proc.exitcode})")
+
+    def _raise_reported(self, timeout_s: float = REPORT_S) -> None:
+        """Raise the error a child sent down the chain on its way out, if it reaches the results
+        pipe within `timeout_s`: it names the cause, which its exit does not (the front end may
+        not have passed it on yet when the render child's end is seen)."""
+        deadline = time.monotonic() + timeout_s
+        try:
+            while self._results.poll(max(0.0, deadline - time.monotonic())):
+                msg = self._results.recv()
+                if msg[0] == "error":
+                    raise PipelineError(f"simulation pipeline: {msg[2]}")
+        except (EOFError, OSError):
+            return
 
     def broken(self, role: str):
         """A pipe to the `role` child broke: raise the error naming the child that died (its exit

@@ -303,21 +303,45 @@ def test_a_child_that_stops_answering_gives_one_error_after_the_wait_not_a_hang(
 
 
 class FailingDetector(FeatureTracker):
-    """A tracker whose detection fails at its 20th frame (in the render child, the copy that
-    detects)."""
+    """A tracker whose detection fails at its `fail_at`-th frame (in the render child, the copy
+    that detects)."""
 
-    calls = 0
+    def __init__(self, fail_at: int):
+        super().__init__(FrontendParams.from_config(load_config()), CAM)
+        self.fail_at, self.calls = fail_at, 0
 
     def detect(self, gray, masked_rows=None):
-        FailingDetector.calls += 1
-        if FailingDetector.calls == 20:
+        self.calls += 1
+        if self.calls == self.fail_at:
             raise ValueError("corner response failed")
         return super().detect(gray, masked_rows)
 
 
 def test_a_detection_that_fails_in_the_render_child_gives_one_error_naming_it_and_no_child_left():
-    FailingDetector.calls = 0
-    with camera_in_a_child(FailingDetector(FrontendParams.from_config(load_config()), CAM), wait_s=5.0) as cam:
+    with camera_in_a_child(FailingDetector(fail_at=20), wait_s=5.0) as cam:
         flight = fly_until_it_fails(cam, 3.0, r"^simulation pipeline: render: ValueError: corner response failed$")
     assert flight.t < 1.5           # the failed frame (the 20th, delivered at ~0.8 s) was the one
+    assert not mp.active_children()
+
+
+def test_the_render_childs_error_is_reported_even_when_its_end_is_seen_before_the_error_arrives(monkeypatch):
+    """The render child fails and ends while the front end, which passes its error on, is held:
+    the parent sees the end first (a busy machine's order), and still reports the error."""
+    with camera_in_a_child(FailingDetector(fail_at=5), wait_s=5.0) as cam:
+        frontend = next(p for p in mp.active_children() if p.name == "sim-frontend")
+        os.kill(frontend.pid, signal.SIGSTOP)
+        waits = []
+        wait_for_report = ProcessPipeline._raise_reported
+
+        def resume_then_wait(self, *args):
+            waits.append(1)
+            os.kill(frontend.pid, signal.SIGCONT)          # the end is seen: let the error come
+            return wait_for_report(self, *args)
+
+        monkeypatch.setattr(ProcessPipeline, "_raise_reported", resume_then_wait)
+        try:
+            fly_until_it_fails(cam, 3.0, r"^simulation pipeline: render: ValueError: corner response failed$")
+        finally:
+            os.kill(frontend.pid, signal.SIGCONT)
+    assert waits                    # the end was seen before the error
     assert not mp.active_children()
