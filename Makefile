@@ -14,8 +14,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# Two workers: the real-time tests (mock flights, links, viewer) one after another on one, the
+# computing ones at the lowest priority on the other (tests/conftest.py BATCH_MODULES).
 test: install
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup
 
 # Opt-in: real devices named by GS_CF_URI, GS_CAMERA, GS_MOCAP (GS_ALLOW_FLIGHT=1 for the hop);
 # see tests/hardware/conftest.py. `make test` never collects tests/hardware (needs --hardware).
