@@ -20,7 +20,8 @@ def pytest_addoption(parser):
 # (batch simulations, geometry, files): they go to one worker, which runs at the lowest CPU
 # priority. Every other module runs something in real time (mock flights, links, the viewer,
 # capture, replay, timing choices): they go to the other worker, one after another, so a mock
-# flight never waits for the CPU behind a simulation or another flight.
+# flight never waits for the CPU behind a simulation or another flight. (With another `--dist`
+# a worker runs both kinds, and once niced stays so: run the suite as `make test` does.)
 BATCH_MODULES = frozenset({
     "test_apf", "test_autotune_lowpass", "test_calibration", "test_camera_info", "test_camera_model",
     "test_cli_option_properties", "test_config", "test_corners", "test_corners_reference", "test_frameclock",
