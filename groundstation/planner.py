@@ -56,6 +56,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from groundstation.apf import unit
 from groundstation.texture_map import PLAIN, TEXTURED, MapSnapshot, TextureMap
 
 OFF, TEXTURE = "off", "texture"
@@ -112,12 +113,6 @@ class PlanRecord:
     map: MapSnapshot | None = None    # the texture map's classes
     marked_xy_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))   # stall-marked cells' centres
     map_ms: float = float("nan")      # the texture map's update this frame [ms]
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    x, y = np.asarray(v, np.float64).tolist()     # Python floats: the same divisions
-    n = float(np.hypot(x, y))
-    return np.array([x / n, y / n]) if n > 1e-12 else np.zeros(2)
 
 
 class GridGraph:
@@ -212,7 +207,7 @@ class Planner:
         p, m = self.params, self.map
         xy = np.asarray(xy_m, float).reshape(2)
         aim = np.asarray(aim_xy_m, float).reshape(2) if aim_xy_m is not None else None
-        ahead = _unit(aim - xy) if aim is not None else np.zeros(2)
+        ahead = unit(aim - xy) if aim is not None else np.zeros(2)
         centre = xy + p.stall_mark_m * ahead
         ii, jj = np.indices(m.shape)
         cc = m.cell_center(ii, jj)
@@ -502,7 +497,7 @@ class Planner:
             self._route_cells = cells
         else:
             route_xy, aim, cost = np.zeros((0, 2)), None, math.nan
-        aim_dir = _unit((aim if aim is not None else wp) - xy)
+        aim_dir = unit((aim if aim is not None else wp) - xy)
         if (replanned and self._last_aim_dir is not None and aim_dir.any()
                 and float(aim_dir @ self._last_aim_dir) < math.cos(math.radians(REROUTE_DEG))):
             events.append(REROUTE)

@@ -185,11 +185,11 @@ class Channel:
     caches, that was ~0.4 ms of CPU a frame over the three processes.) Made before the fork:
     each process uses its own end; `pipe()` makes a pair."""
 
-    __slots__ = ("_fd", "_writer", "_poller")
+    __slots__ = ("_fd", "_poller")
     _HEADER = struct.Struct("<Q")
 
     def __init__(self, fd: int, writer: bool):
-        self._fd, self._writer = fd, writer
+        self._fd = fd
         self._poller = None
         if not writer:
             self._poller = select.poll()

@@ -442,8 +442,8 @@ class SimCamera:
         (`frame_shape` uint8, optional): where the picture goes (the render child's slot: the
         frame is then a view of it, and so is the picture kept for a repeat, which the slot
         outlives: it is freed only after the next frame is tracked)."""
-        if c.frozen:
-            img, truth = self._last_image.copy(), Truth(("frozen",), True)
+        if c.frozen:                                  # into `out` (below) or a copy: one copy either way
+            img, truth = self._last_image if out is not None else self._last_image.copy(), Truth(("frozen",), True)
         else:
             grey_out = out if out is not None and out.ndim == 2 else None      # the link reads it whole first
             img, truth = self._link.transmit(self.render(R_world_from_body, position_m, exposure_start, grey_out),
